@@ -1,0 +1,98 @@
+"""Backend-neutral checkpoints: one ``.npz`` file of numpy arrays plus JSON metadata, written atomically.
+
+A nested state (dicts and lists whose leaves are numpy arrays or JSON values) is split into arrays,
+stored under their path, and a JSON skeleton that points at them. The file is written to a
+temporary name in the same folder, flushed to disk, then renamed over the old one, so a crash at any
+moment leaves the previous checkpoint intact and loadable.
+"""
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "mlsh-checkpoint-1"
+ARRAY_KEY = "__array__"
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def _split(obj: Any, path: str, arrays: dict[str, np.ndarray]) -> Any:
+    if isinstance(obj, np.ndarray):
+        arrays[path] = obj
+        return {ARRAY_KEY: path}
+    if isinstance(obj, dict):
+        bad = [k for k in obj if not isinstance(k, str)]
+        if bad:
+            raise TypeError(f"state keys must be strings, got {bad!r} under {path!r}")
+        return {k: _split(v, f"{path}/{k}", arrays) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_split(v, f"{path}/{i}", arrays) for i, v in enumerate(obj)]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    raise TypeError(f"cannot checkpoint {type(obj).__name__} at {path!r}: use numpy arrays or JSON values")
+
+
+def _join(obj: Any, arrays: Any) -> Any:
+    if isinstance(obj, dict):
+        if set(obj) == {ARRAY_KEY}:
+            return arrays[obj[ARRAY_KEY]]
+        return {k: _join(v, arrays) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_join(v, arrays) for v in obj]
+    return obj
+
+
+def save(path: str | os.PathLike, state: dict[str, Any]) -> None:
+    """Write ``state`` to ``path`` atomically."""
+    path = Path(path)
+    arrays: dict[str, np.ndarray] = {}
+    skeleton = _split(state, "", arrays)
+    meta = json.dumps({"format": FORMAT, "state": skeleton})
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as zf:
+                zf.writestr("meta.json", meta)
+                for i, (key, value) in enumerate(arrays.items()):
+                    buf = io.BytesIO()
+                    np.save(buf, np.ascontiguousarray(value), allow_pickle=False)
+                    zf.writestr(f"arrays/{i}.npy", buf.getvalue())
+                zf.writestr("index.json", json.dumps(list(arrays)))
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load(path: str | os.PathLike) -> dict[str, Any]:
+    """Read a checkpoint; CheckpointError names what is wrong with an unreadable or corrupt file."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path} (expected a file written by mlsh)")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            meta = json.loads(zf.read("meta.json"))
+            index = json.loads(zf.read("index.json"))
+            arrays = {key: np.load(io.BytesIO(zf.read(f"arrays/{i}.npy")), allow_pickle=False)
+                      for i, key in enumerate(index)}
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as exc:
+        raise CheckpointError(f"checkpoint {path} is corrupt or unreadable ({exc}); "
+                              "resume from an intact mlsh checkpoint") from exc
+    if meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not an mlsh checkpoint (format {meta.get('format')!r}, "
+                              f"expected {FORMAT!r})")
+    return _join(meta["state"], arrays)

@@ -1,0 +1,170 @@
+"""The ``mlsh`` command: train (the default), ``list``, ``eval``.
+
+Imports stay light: torch or jax load only when a learner that needs them is asked for.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+EXIT_USAGE = 2
+EXIT_TRAINING = 1
+
+
+def _key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag} takes KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def train_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="mlsh", description="Meta Learning Shared Hierarchies. Trains by default; "
+        "other commands: 'mlsh list' (learners and tasks), 'mlsh eval --run DIR' (fresh masters on unseen tasks).")
+    p.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
+    p.add_argument("--master", default="ppo-torch", help="learner for the master (default ppo-torch)")
+    p.add_argument("--sub", default="ppo-torch", help="learner for the sub-policies (default ppo-torch)")
+    p.add_argument("--num-subs", type=int, help="K, number of sub-policies (default: the task's)")
+    p.add_argument("--macro-duration", type=int, help="N, env steps per master decision (default: the task's)")
+    p.add_argument("--warmup", type=int, help="W, master-only iterations per task (default: the task's)")
+    p.add_argument("--joint", type=int, help="U, joint iterations per task (default: the task's)")
+    p.add_argument("--rollout-steps", type=int, help="D, env steps per group per iteration (default: the task's)")
+    p.add_argument("--groups", type=int, default=8, help="G, groups each on its own task (default 8)")
+    p.add_argument("--envs-per-group", type=int, help="E, envs in each group's vector env (default: the task's)")
+    p.add_argument("--total-steps", type=int, help="stop after this many env steps in all (default: the task's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--random-choice-prob", type=float, default=0.1,
+                   help="probability a master choice is replaced by a random sub-policy (default 0.1, as the original)")
+    p.add_argument("--switch-mode", choices=("truncate", "across"), default="truncate",
+                   help="sub-policy advantages: cut at a switch (truncate) or run across it as the original did")
+    p.add_argument("--no-stagger", action="store_true", help="start every group's warmup together")
+    p.add_argument("--master-opt", action="append", metavar="KEY=VALUE", help="master hyperparameter, repeatable")
+    p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy hyperparameter, repeatable")
+    p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (default 10)")
+    p.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
+    p.add_argument("--eval-tasks", type=int, default=0, help="after training, evaluate on this many unseen tasks")
+    return p
+
+
+def cmd_train(argv: Sequence[str]) -> int:
+    from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
+
+    args = train_parser().parse_args(argv)
+    if args.resume:
+        overrides = {} if args.total_steps is None else {"total_steps": args.total_steps}
+        trainer = MetaTrainer.from_checkpoint(args.resume, **overrides)
+        out = Path(args.resume)
+        print(f"resuming {out} at iteration {trainer.iteration}, {trainer.env_steps} env steps", file=sys.stderr)
+    else:
+        if not args.task:
+            raise ValueError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
+        cfg = RunConfig(task=args.task, master=args.master, sub=args.sub, num_subs=args.num_subs,
+                        macro_duration=args.macro_duration, warmup=args.warmup, joint=args.joint,
+                        rollout_steps=args.rollout_steps, groups=args.groups, envs_per_group=args.envs_per_group,
+                        total_steps=args.total_steps, seed=args.seed, random_choice_prob=args.random_choice_prob,
+                        switch_mode=args.switch_mode, stagger=not args.no_stagger,
+                        checkpoint_every=args.checkpoint_every,
+                        master_opts=_key_values(args.master_opt, "--master-opt"),
+                        sub_opts=_key_values(args.sub_opt, "--sub-opt"))
+        out = Path(args.out or f"runs/{args.task}-seed{args.seed}")
+        trainer = MetaTrainer(cfg, out)
+    c = trainer.cfg
+    print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
+          f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} -> {out}",
+          file=sys.stderr)
+    try:
+        trainer.train()
+    except TrainingError as exc:
+        print(f"mlsh: error: {exc}", file=sys.stderr)
+        return EXIT_TRAINING
+    finally:
+        trainer.close()
+    from mlsh_core.plots import plot_training
+
+    png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
+    print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
+          f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
+    if args.eval_tasks:
+        return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks)])
+    return 0
+
+
+def cmd_eval(argv: Sequence[str]) -> int:
+    from mlsh_core.evaluation import evaluate, format_eval, write_eval
+    from mlsh_core.trainer import MetaTrainer
+
+    p = argparse.ArgumentParser(prog="mlsh eval", description="Fresh masters on unseen tasks, sub-policies frozen.")
+    p.add_argument("--run", required=True, help="run folder with a checkpoint")
+    p.add_argument("--tasks", type=int, default=20, help="number of unseen tasks (default 20)")
+    p.add_argument("--iterations", type=int, help="master iterations per task (default: the run's W)")
+    p.add_argument("--seed", type=int, default=12345, help="seed of the unseen tasks (default 12345)")
+    p.add_argument("--random-choice-prob", type=float, default=0.0,
+                   help="random replacement of master choices during evaluation (default 0)")
+    p.add_argument("--out", help="folder for eval.csv/eval.png (default: the run folder)")
+    args = p.parse_args(argv)
+    trainer = MetaTrainer.from_checkpoint(args.run)
+    try:
+        result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob)
+    finally:
+        trainer.close()
+    files = write_eval(result, Path(args.out or args.run))
+    print(format_eval(result))
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def cmd_list(argv: Sequence[str]) -> int:
+    import warnings
+
+    from mlsh_core import registry
+
+    argparse.ArgumentParser(prog="mlsh list", description="Learners and tasks found through entry points.").parse_args(argv)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        learners, tasks = registry.describe("mlsh.learners"), registry.describe("mlsh.tasks")
+    print("learners:")
+    for name, target, status in learners:
+        spec = getattr(registry.load_learner(name), "spec", None) if status == "ok" else None
+        roles = f"roles={','.join(spec.roles)} actions={','.join(s.__name__ for s in spec.action_spaces)}" if spec else status
+        print(f"  {name:<12} {target:<36} {roles}")
+    print("tasks:")
+    for name, target, status in tasks:
+        extra = status
+        if status == "ok":
+            d = registry.load_task(name).defaults
+            extra = f"K={d.num_subs} N={d.macro_duration} W={d.warmup} U={d.joint} episode={d.episode_length}"
+        print(f"  {name:<16} {target:<40} {extra}")
+    for w in caught:
+        print(f"warning: {w.message}", file=sys.stderr)
+    return 0
+
+
+COMMANDS = {"list": cmd_list, "eval": cmd_eval}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    from mlsh_core.checkpoint import CheckpointError
+    from mlsh_core.registry import UnknownNameError
+
+    command = COMMANDS.get(argv[0]) if argv else None
+    try:
+        return command(argv[1:]) if command else cmd_train(argv)
+    except (UnknownNameError, CheckpointError, ValueError, FileNotFoundError) as exc:
+        print(f"mlsh: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())

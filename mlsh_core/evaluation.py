@@ -1,0 +1,92 @@
+"""Evaluation on unseen tasks: φ frozen, a fresh master per task, trained for I iterations.
+
+The score of a run is the fresh master's return curve: its mean over the I iterations (the
+agent's return over its whole lifetime on the task, the paper's objective) and its last value.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mlsh_core.group import Group
+from mlsh_core.trainer import MetaTrainer
+
+
+@dataclass
+class EvalResult:
+    task_name: str
+    tasks: list
+    returns: np.ndarray  # (num_tasks, iterations) mean episode return per iteration
+    oracle: float | None
+
+    @property
+    def mean(self) -> np.ndarray:
+        return self.returns.mean(axis=0)
+
+    @property
+    def std(self) -> np.ndarray:
+        return self.returns.std(axis=0)
+
+    def summary(self) -> dict[str, float]:
+        out = {"lifetime_mean": float(self.returns.mean()), "final_mean": float(self.mean[-1])}
+        if self.oracle:
+            per_task = self.returns.mean(axis=1) / self.oracle
+            out.update(lifetime_fraction=float(per_task.mean()), final_fraction=float(self.mean[-1] / self.oracle),
+                       lifetime_fraction_min=float(per_task.min()))
+        return out
+
+
+def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None = None, seed: int = 12345,
+             random_choice_prob: float = 0.0) -> EvalResult:
+    """Train a fresh master on each of ``num_tasks`` tasks drawn with ``seed`` (not the training seed)."""
+    cfg = trainer.cfg
+    iterations = cfg.warmup if iterations is None else iterations
+    if num_tasks < 1 or iterations < 1:
+        raise ValueError(f"need at least one task and one iteration, got tasks={num_tasks} iterations={iterations}")
+    tasks = trainer.tasks
+    rng = np.random.default_rng(seed)
+    sampled, curves = [], []
+    for i in range(num_tasks):
+        task = tasks.sample(rng)
+        group = Group(i, tasks, trainer.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
+                      macro_duration=cfg.macro_duration, warmup=iterations, joint=1, first_warmup=iterations,
+                      random_choice_prob=random_choice_prob, switch_mode=cfg.switch_mode, gamma=cfg.gamma,
+                      lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False)
+        group.start_task(task)
+        curves.append([group.run_iteration(trainer.subs).episode_return_mean for _ in range(iterations)])
+        group.close()
+        sampled.append(task)
+    return EvalResult(tasks.name, sampled, np.asarray(curves, dtype=np.float64), tasks.oracle_return())
+
+
+def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path]:
+    """``eval.csv`` (one row per iteration: mean, std, min, max over tasks) and ``eval.png``."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"{prefix}.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "return_mean", "return_std", "return_min", "return_max", "oracle"])
+        for i in range(result.returns.shape[1]):
+            col = result.returns[:, i]
+            w.writerow([i, f"{col.mean():.4f}", f"{col.std():.4f}", f"{col.min():.4f}", f"{col.max():.4f}",
+                        "" if result.oracle is None else f"{result.oracle:.4f}"])
+    (out / f"{prefix}.json").write_text(json.dumps({"task": result.task_name, "tasks": result.tasks,
+                                                    "returns": result.returns.tolist(), **result.summary()}, indent=2))
+    written = [path, out / f"{prefix}.json"]
+    from mlsh_core.plots import plot_eval
+
+    png = plot_eval(result, out / f"{prefix}.png")
+    return written + ([png] if png else [])
+
+
+def format_eval(result: EvalResult) -> str:
+    lines = [f"fresh master on {len(result.tasks)} unseen {result.task_name} tasks, sub-policies frozen",
+             f"{'iter':>4} {'mean':>8} {'std':>7}" + (f" {'/oracle':>8}" if result.oracle else "")]
+    for i, (m, s) in enumerate(zip(result.mean, result.std)):
+        lines.append(f"{i:>4} {m:>8.2f} {s:>7.2f}" + (f" {m / result.oracle:>8.3f}" if result.oracle else ""))
+    lines.append("  ".join(f"{k}={v:.3f}" for k, v in result.summary().items()))
+    return "\n".join(lines)

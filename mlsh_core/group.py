@@ -1,0 +1,110 @@
+"""One group: a task, its vector env, its master. The unit of work a later layer can run elsewhere.
+
+A group's iteration is ``run_iteration``: collect D steps, update θ from the master view, and hand
+back the sub-policy views (used by the shared φ only in the joint phase). Everything a group needs
+between iterations is in ``state()``, so it can be checkpointed, resumed, or shipped to a worker.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from mlsh_core import schedule
+from mlsh_core.learner import Learner
+from mlsh_core.rollout import collect_rollout
+from mlsh_core.tasks import Task, TaskDistribution
+from mlsh_core.views import View, master_view, sub_policy_views
+
+MasterFactory = Callable[[int, int], Learner]  # (group index, seed) -> a fresh master
+
+
+@dataclass
+class GroupResult:
+    group: int
+    task: Task
+    task_count: int  # how many tasks this group has started (1 for the first)
+    phase: str
+    iteration_in_task: int
+    env_steps: int
+    episode_return_mean: float
+    episodes: int
+    master_metrics: dict[str, float]
+    sub_views: list[View] = field(default_factory=list)  # empty in warmup
+
+
+class Group:
+    def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
+                 steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
+                 random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
+                 new_tasks: bool = True) -> None:
+        self.index, self.tasks, self.make_master = index, tasks, make_master
+        self.envs, self.macro_duration = envs, macro_duration
+        self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
+        self.warmup, self.joint = warmup, joint
+        self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam
+        self.new_tasks = new_tasks
+        self.rng = np.random.default_rng(seed)
+        self.env = tasks.make_vec(envs)
+        self.env_ids = np.arange(envs, dtype=np.int64) + index * envs
+        self.task_count = 0
+        self.task: Task = None
+        self.iteration_in_task = 0
+        self.task_warmup = first_warmup  # W plus this group's stagger offset for its first task
+        self.master: Learner | None = None
+
+    def start_task(self, task: Task | None = None) -> None:
+        """Sample a task (or take the one given) and build a fresh master: new weights and optimizer state."""
+        if self.task_count > 0:
+            self.task_warmup = self.warmup
+        self.task = self.tasks.sample(self.rng) if task is None else task
+        self.master = self.make_master(self.index, int(self.rng.integers(2**31)))
+        self.task_count += 1
+        self.iteration_in_task = 0
+
+    @property
+    def phase(self) -> str:
+        return schedule.phase(self.iteration_in_task, self.task_warmup)
+
+    def run_iteration(self, subs: Sequence[Learner], update_master: bool = True) -> GroupResult:
+        if self.master is None:
+            self.start_task()
+        phase = self.phase
+        joint = phase == schedule.JOINT
+        rollout = collect_rollout(self.env, self.master, subs, task=self.task, steps=self.steps,
+                                  macro_duration=self.macro_duration, rng=self.rng, env_ids=self.env_ids,
+                                  random_choice_prob=self.random_choice_prob, train_master=update_master,
+                                  train_subs=joint, bootstrap_sub_values=joint and self.switch_mode == "across")
+        if not np.all(np.isfinite(rollout.rewards)):
+            raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
+                                     f"on task {self.task!r}")
+        master_metrics = self.master.update(master_view(rollout)) if update_master else {}
+        views = sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam) if joint else []
+        rets = rollout.episode_returns
+        result = GroupResult(group=self.index, task=self.task, task_count=self.task_count, phase=phase,
+                             iteration_in_task=self.iteration_in_task, env_steps=rollout.steps,
+                             episode_return_mean=float(np.mean(rets)) if rets else float("nan"), episodes=len(rets),
+                             master_metrics=master_metrics, sub_views=views)
+        self.iteration_in_task += 1
+        if self.new_tasks and schedule.task_finished(self.iteration_in_task, self.task_warmup, self.joint):
+            self.start_task()
+        return result
+
+    def state(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "task": self.task, "task_count": self.task_count,
+                "iteration_in_task": self.iteration_in_task, "task_warmup": self.task_warmup,
+                "master": None if self.master is None else self.master.state()}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.task, self.task_count = state["task"], state["task_count"]
+        self.iteration_in_task, self.task_warmup = state["iteration_in_task"], state["task_warmup"]
+        if state["master"] is None:
+            self.master = None
+        else:
+            self.master = self.make_master(self.index, 0)  # every field is overwritten next
+            self.master.load_state(state["master"])
+
+    def close(self) -> None:
+        self.env.close()

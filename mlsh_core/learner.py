@@ -1,0 +1,112 @@
+"""The one protocol every learner implements, at either level of the hierarchy.
+
+A learner sees the world only through numpy: ``act`` maps observations to actions, ``update`` takes
+its own view of a rollout (see ``mlsh_core.views``) and returns its losses. It owns everything it
+needs to learn: parameters, optimizer state, replay buffer, population, RNG. That covers
+on-policy (PPO: update on the view, discard it), off-policy (DQN: push the view into a replay
+buffer, sample from it) and population methods (ES: ``act`` uses the perturbation assigned to
+``env_ids``, ``update`` scores the population from the view, moves the mean and asks for the next
+population). A master is never reset in place: a new task gets a new learner instance.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Mapping
+
+import gymnasium as gym
+import numpy as np
+
+ROLES = ("master", "sub")
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """What a learner declares about itself; the core checks a run's choice against it."""
+
+    name: str
+    roles: tuple[str, ...]
+    action_spaces: tuple[type[gym.Space], ...]  # e.g. (gym.spaces.Discrete, gym.spaces.Box)
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class LearnerContext:
+    """Facts about the run a learner may use (schedules, population sizes, discounting)."""
+
+    role: str  # "master" or "sub"
+    index: int  # sub-policy index k, or group index for a master
+    num_envs: int  # distinct env_ids that may call act: E for a master, G*E for a sub-policy
+    macro_duration: int
+    warmup: int
+    joint: int
+    rollout_steps: int
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+class Learner(abc.ABC):
+    """Base class of all learners (built-in and plugins)."""
+
+    spec: ClassVar[LearnerSpec]
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, context: LearnerContext,
+                 config: Mapping[str, Any], seed: int) -> None:
+        self.observation_space = observation_space
+        self.action_space = action_space
+        self.context = context
+        unknown = set(config) - set(self.default_config(context.role))
+        if unknown:
+            raise ValueError(f"unknown option(s) {sorted(unknown)} for learner {self.spec.name!r} "
+                             f"({context.role}); valid: {sorted(self.default_config(context.role))}")
+        self.config = {**self.default_config(context.role), **config}
+        self.seed = seed
+
+    @classmethod
+    def default_config(cls, role: str) -> dict[str, Any]:
+        """Hyperparameters and their defaults for a role; ``--master-opt``/``--sub-opt`` override them."""
+        return {}
+
+    @abc.abstractmethod
+    def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Actions for a batch of observations, and per-row extras (e.g. ``value``) kept in the rollout.
+
+        ``env_ids`` name the envs the rows come from (stable within a run, distinct across groups);
+        ``training`` says whether this experience will be used to update this learner.
+        """
+
+    @abc.abstractmethod
+    def update(self, view: "View") -> dict[str, float]:
+        """Learn from this learner's view of the experience; return scalar losses/diagnostics."""
+
+    @abc.abstractmethod
+    def parameters(self) -> dict[str, np.ndarray]:
+        """The policy's parameters as numpy arrays (what acting needs)."""
+
+    @abc.abstractmethod
+    def load_parameters(self, params: Mapping[str, np.ndarray]) -> None:
+        """Set the policy's parameters from numpy arrays of the shapes ``parameters()`` returns."""
+
+    @abc.abstractmethod
+    def state(self) -> dict[str, Any]:
+        """All that an exact resume needs: parameters, optimizer state, statistics, RNG state.
+
+        A nested dict whose leaves are numpy arrays or JSON-serialisable scalars/strings/lists.
+        """
+
+    @abc.abstractmethod
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what ``state()`` returned."""
+
+
+def check_learner_fits(learner_cls: type[Learner], role: str, action_space: gym.Space) -> None:
+    """Raise ValueError naming the problem when a learner cannot take this role or action space."""
+    spec = learner_cls.spec
+    if role not in spec.roles:
+        raise ValueError(f"learner {spec.name!r} cannot be the {role} (it supports: {', '.join(spec.roles)})")
+    if not isinstance(action_space, spec.action_spaces):
+        valid = ", ".join(s.__name__ for s in spec.action_spaces)
+        raise ValueError(f"learner {spec.name!r} cannot act in {action_space} as the {role} "
+                         f"(it supports action spaces: {valid})")
+
+
+from mlsh_core.views import View  # noqa: E402  (for the annotation only; views does not import this module)

@@ -1,0 +1,88 @@
+"""Finding learners and tasks by name: built-ins plus the ``mlsh.learners`` / ``mlsh.tasks`` entry points.
+
+Names resolve lazily (nothing heavy is imported until a name is asked for). Built-ins work from a
+source checkout; installed distributions add theirs through entry points. A plugin that fails to
+load gives a warning, never a crash of ``mlsh list``.
+"""
+from __future__ import annotations
+
+import functools
+import importlib
+import warnings
+from importlib.metadata import entry_points
+from typing import Any
+
+BUILTIN = {
+    "mlsh.learners": {
+        "ppo-torch": "learners.ppo_torch:PPOTorch",
+    },
+    "mlsh.tasks": {
+        "moving_bandits": "envs.moving_bandits:MovingBanditsTasks",
+        "key_door": "envs.key_door:KeyDoorTasks",
+        "four_rooms": "envs.four_rooms:FourRoomsTasks",
+    },
+}
+# Names the project documents but whose learner is not written yet: answered with "not installed".
+PLANNED = {"mlsh.learners": {"ppo-jax": "jax", "dqn": "torch", "es": "numpy"}}
+
+
+class UnknownNameError(LookupError):
+    pass
+
+
+@functools.lru_cache(maxsize=None)
+def available(group: str) -> dict[str, str]:
+    """Name -> "module:object" for a group: built-ins, then entry points (first distribution wins)."""
+    found = dict(BUILTIN.get(group, {}))
+    origin = {name: "mlsh (built-in)" for name in found}
+    for ep in entry_points(group=group):
+        dist = getattr(ep.dist, "name", "an unknown distribution")
+        if ep.name in found:
+            if found[ep.name] != ep.value:
+                warnings.warn(f"{group} name {ep.name!r} from {dist} is already registered by {origin[ep.name]}; "
+                              f"ignoring {ep.value}", stacklevel=2)
+            continue
+        found[ep.name], origin[ep.name] = ep.value, dist
+    return found
+
+
+def load(group: str, name: str) -> Any:
+    """Import and return the object registered under ``name``; UnknownNameError lists the valid names."""
+    names = available(group)
+    kind = group.split(".")[-1][:-1]
+    if name not in names:
+        if name in PLANNED.get(group, {}):
+            raise UnknownNameError(f"{kind} {name!r} is not installed yet (no plugin provides it); "
+                                   f"installed {kind}s: {', '.join(sorted(names))}")
+        raise UnknownNameError(f"unknown {kind} {name!r}; valid: {', '.join(sorted(names))}")
+    module, _, attr = names[name].partition(":")
+    try:
+        obj = importlib.import_module(module)
+    except ImportError as exc:
+        raise UnknownNameError(f"{kind} {name!r} ({names[name]}) cannot be imported: {exc}; "
+                               f"is its extra installed (pip install 'mlsh[all]')?") from exc
+    for part in attr.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def load_learner(name: str) -> type:
+    return load("mlsh.learners", name)
+
+
+def load_task(name: str) -> type:
+    return load("mlsh.tasks", name)
+
+
+def describe(group: str) -> list[tuple[str, str, str]]:
+    """(name, target, status) rows for ``mlsh list``; a plugin that fails to import is reported, not raised."""
+    rows = []
+    for name, target in sorted(available(group).items()):
+        try:
+            load(group, name)
+            status = "ok"
+        except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the listing
+            warnings.warn(f"{group} {name!r} ({target}) failed to load: {exc}", stacklevel=2)
+            status = f"failed: {exc}"
+        rows.append((name, target, status))
+    return rows

@@ -1,0 +1,76 @@
+"""The hierarchical rollout: macro clocks, episode ends inside a macro step, random replacement, autoreset."""
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from conftest import CountEnv, CountTasks, make_learner
+from mlsh_core.rollout import collect_rollout
+
+
+def _run(episode_length=7, terminate_at=None, steps=14, N=3, p=0.0, seed=0):
+    env = CountTasks(episode_length=episode_length, terminate_at=terminate_at).make_vec(2)
+    master = make_learner("master")
+    master.rule = lambda obs, ids: ids % 2  # env 0 -> sub 0, env 1 -> sub 1
+    subs = [make_learner(action=0), make_learner(action=2)]
+    r = collect_rollout(env, master, subs, task=4, steps=steps, macro_duration=N, rng=np.random.default_rng(seed),
+                        env_ids=np.array([10, 11]), random_choice_prob=p)
+    return r, master, subs
+
+
+def test_master_acts_every_n_steps_and_at_each_episode_start():
+    r, master, _ = _run(episode_length=7)
+    # episode of 7 with N=3: macro starts at 0, 3, 6, then a new episode at 7, 10, 13
+    assert np.flatnonzero(r.macro_start[:, 0]).tolist() == [0, 3, 6, 7, 10, 13]
+    assert r.truncated[:, 0].nonzero()[0].tolist() == [6, 13]
+    np.testing.assert_array_equal(r.sub_choice[:, 0], 0)
+    np.testing.assert_array_equal(r.sub_choice[:, 1], 1)
+    np.testing.assert_array_equal(r.actions[:, 1], 2)  # sub 1 acts in env 1
+    assert r.episode_lengths == [7, 7, 7, 7] and len(r.episode_returns) == 4
+
+
+def test_episode_that_terminates_inside_a_macro_step_closes_it():
+    r, _, _ = _run(episode_length=50, terminate_at=5, steps=10)
+    assert r.terminated[:, 0].nonzero()[0].tolist() == [4, 9]
+    assert np.flatnonzero(r.macro_start[:, 0]).tolist() == [0, 3, 5, 8]
+
+
+def test_final_observation_is_the_true_successor_and_reset_obs_follows():
+    r, _, _ = _run(episode_length=7)
+    np.testing.assert_allclose(r.next_obs[6, 0], [0.07, 4])  # final obs, not the reset one
+    np.testing.assert_allclose(r.obs[7, 0], [0.0, 4])  # the task survives autoreset
+    np.testing.assert_allclose(r.next_obs[2, 0], r.obs[3, 0])
+
+
+def test_random_replacement_rate_and_what_is_recorded():
+    r, _, _ = _run(steps=700, p=0.5, seed=1)
+    starts = r.macro_start
+    frac = r.master_random[starts].mean()
+    assert 0.4 < frac < 0.6
+    # env 1's master always says 1: any 0 recorded there must be a replaced choice
+    picked0 = starts[:, 1] & (r.sub_choice[:, 1] == 0)
+    assert picked0.any() and r.master_random[picked0, 1].all()
+    assert not r.master_random[~starts].any()
+
+
+def test_rollout_is_deterministic_under_the_rng():
+    a, _, _ = _run(steps=100, p=0.3, seed=5)
+    b, _, _ = _run(steps=100, p=0.3, seed=5)
+    np.testing.assert_array_equal(a.sub_choice, b.sub_choice)
+    np.testing.assert_array_equal(a.rewards, b.rewards)
+
+
+def test_next_step_autoreset_is_refused_with_advice():
+    env = gym.vector.SyncVectorEnv([CountEnv, CountEnv])  # gymnasium's default NEXT_STEP
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        collect_rollout(env, make_learner("master"), [make_learner(), make_learner()], task=0, steps=3,
+                        macro_duration=3, rng=np.random.default_rng(0), env_ids=np.arange(2))
+
+
+def test_bootstrap_values_recorded_where_sequences_are_cut():
+    env = CountTasks(episode_length=7).make_vec(2)
+    r = collect_rollout(env, make_learner("master"), [make_learner(value=3.0), make_learner(value=5.0)], task=0,
+                        steps=10, macro_duration=3, rng=np.random.default_rng(0), env_ids=np.arange(2),
+                        bootstrap_sub_values=True)
+    boot = r.sub_bootstrap_values[:, 0]
+    assert np.flatnonzero(~np.isnan(boot)).tolist() == [6, 9]  # time-limit truncation and the rollout's end
+    assert boot[6] == 3.0

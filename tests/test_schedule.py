@@ -1,0 +1,80 @@
+"""Meta-loop schedule: exact warmup and joint counts, fresh masters, staggering."""
+import numpy as np
+
+from conftest import CountTasks, ScriptedLearner, make_learner
+from mlsh_core import schedule
+from mlsh_core.group import Group
+
+
+def test_stagger_offsets_spread_over_one_cycle():
+    assert schedule.stagger_offsets(8, 9, 1) == [0, 1, 2, 3, 5, 6, 7, 8]
+    assert schedule.stagger_offsets(3, 2, 1, stagger=False) == [0, 0, 0]
+    assert schedule.stagger_offsets(1, 20, 30) == [0]
+
+
+def test_phase_and_finish():
+    assert [schedule.phase(i, 3) for i in range(5)] == ["warmup"] * 3 + ["joint"] * 2
+    assert not schedule.task_finished(4, 3, 2) and schedule.task_finished(5, 3, 2)
+
+
+def _group(first_warmup=2, seed=0):
+    masters = []
+
+    def make_master(index, s):
+        m = make_learner("master")
+        m.seed = s
+        masters.append(m)
+        return m
+
+    g = Group(0, CountTasks(), make_master, envs=2, steps_per_iteration=12, macro_duration=3, warmup=2, joint=3,
+              first_warmup=first_warmup, random_choice_prob=0.0, switch_mode="truncate", gamma=0.99, lam=0.95,
+              seed=seed)
+    return g, masters
+
+
+def test_exact_warmup_and_joint_counts_and_a_fresh_master_per_task():
+    g, masters = _group(first_warmup=4)  # first task lengthened by a stagger offset of 2
+    subs = [make_learner(), make_learner()]
+    phases, tasks = [], []
+    for _ in range(4 + 3 + 2 * (2 + 3)):
+        res = g.run_iteration(subs)
+        phases.append(res.phase)
+        tasks.append(res.task_count)
+    assert phases == ["warmup"] * 4 + ["joint"] * 3 + (["warmup"] * 2 + ["joint"] * 3) * 2
+    assert tasks == [1] * 7 + [2] * 5 + [3] * 5
+    assert len(masters) == 4  # one master per task (the 4th was started after the last iteration)
+    assert len({id(m) for m in masters}) == 4
+    assert all(len(m.views) == n for m, n in zip(masters, [7, 5, 5, 0]))  # each master updated on its task only
+
+
+def test_sub_views_only_in_joint_phase_and_subs_act_in_training_mode_only_then():
+    g, _ = _group()
+    seen = []
+
+    class Spy(ScriptedLearner):
+        def act(self, obs, env_ids, training):
+            seen.append(training)
+            return super().act(obs, env_ids, training)
+
+    subs = [Spy(s.observation_space, s.action_space, s.context, {}, 0) for s in (make_learner(), make_learner())]
+    r1 = g.run_iteration(subs)
+    first = list(seen)
+    seen.clear()
+    g.run_iteration(subs)
+    r3 = g.run_iteration(subs)
+    assert r1.phase == "warmup" and r1.sub_views == [] and not any(first)
+    assert r3.phase == "joint" and len(r3.sub_views) == 2 and all(seen[-4:])
+    assert sum(len(v) for v in r3.sub_views) == r3.env_steps == 12
+
+
+def test_group_state_round_trip_continues_identically():
+    a, _ = _group(seed=3)
+    subs = [make_learner(), make_learner()]
+    for _ in range(3):
+        a.run_iteration(subs)
+    b, _ = _group(seed=99)
+    b.load_state(a.state())
+    ra, rb = a.run_iteration(subs), b.run_iteration(subs)
+    assert (ra.task, ra.phase, ra.iteration_in_task, ra.task_count) == (rb.task, rb.phase, rb.iteration_in_task,
+                                                                        rb.task_count)
+    assert a.rng.integers(1 << 30) == b.rng.integers(1 << 30)

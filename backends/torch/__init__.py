@@ -1,0 +1,270 @@
+"""What any PyTorch learner needs: networks, distributions, conversions, RNG and state in numpy form.
+
+Arrays cross module boundaries as numpy (STYLE.md); tensors live only inside a learner. Everything
+random takes an explicit ``torch.Generator`` or ``numpy.random.Generator``, so a learner is a pure
+function of its seed and never touches (or depends on) the global RNGs of torch or numpy.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+__all__ = [
+    "RunningMeanStd", "categorical_log_prob_entropy", "categorical_sample_numpy", "configure_threads",
+    "derive_seeds", "diag_gaussian_log_prob_entropy", "diag_gaussian_sample_numpy", "generator_state_from_numpy",
+    "generator_state_to_numpy", "make_generator", "mlp", "mlp_numpy_layers", "module_to_numpy",
+    "numpy_mlp_forward", "numpy_to_module", "optimizer_state_from_numpy", "optimizer_state_to_numpy",
+    "stack_mlps_numpy", "to_numpy", "to_tensor",
+]
+
+NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear
+
+
+# ---------------------------------------------------------------------------------------------- threads
+
+def configure_threads(num_threads: int = 1) -> None:
+    """Set torch's intra-op threads; ``num_threads <= 0`` leaves torch's default.
+
+    The networks here are tiny: on a 2-core machine extra threads cost more in synchronisation than
+    they save, and they compete with the env stepping in the same process.
+    """
+    if num_threads > 0 and torch.get_num_threads() != num_threads:
+        torch.set_num_threads(num_threads)
+
+
+# ---------------------------------------------------------------------------------------------- RNG
+
+def derive_seeds(seed: int, n: int) -> list[int]:
+    """``n`` independent 63-bit seeds from one, so that each RNG a learner owns has its own stream."""
+    states = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint64)
+    return [int(s >> np.uint64(1)) for s in states]
+
+
+def make_generator(seed: int) -> torch.Generator:
+    """A CPU ``torch.Generator`` seeded explicitly (the global one is never used)."""
+    return torch.Generator().manual_seed(int(seed))
+
+
+def generator_state_to_numpy(generator: torch.Generator) -> np.ndarray:
+    """The generator's state as a uint8 array (a checkpoint leaf)."""
+    return generator.get_state().numpy().copy()
+
+
+def generator_state_from_numpy(generator: torch.Generator, state: np.ndarray) -> None:
+    """Restore what ``generator_state_to_numpy`` returned."""
+    generator.set_state(torch.from_numpy(np.array(state, dtype=np.uint8, copy=True)))
+
+
+# ---------------------------------------------------------------------------------------------- conversion
+
+def to_tensor(x: Any, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """numpy (or array-like) -> tensor; shares memory where the dtype already matches."""
+    return torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+def to_numpy(t: torch.Tensor) -> np.ndarray:
+    """tensor -> numpy, detached (shares memory with the tensor)."""
+    return t.detach().cpu().numpy()
+
+
+# ---------------------------------------------------------------------------------------------- networks
+
+def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh, out_gain: float = 1.0, *,
+        generator: torch.Generator, hidden_gain: float = math.sqrt(2)) -> nn.Sequential:
+    """Linear layers of ``sizes`` with ``activation`` between them (none after the last).
+
+    Orthogonal weights (gain ``hidden_gain``, ``out_gain`` for the output layer: 0.01 for a policy
+    head keeps the initial policy near uniform, 1.0 for a value head), zero biases. Layers are built
+    without torch's default init so the global RNG is neither used nor advanced.
+    """
+    if len(sizes) < 2:
+        raise ValueError(f"an MLP needs at least input and output sizes, got {list(sizes)}")
+    layers: list[nn.Module] = []
+    last = len(sizes) - 2
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        linear = torch.nn.utils.skip_init(nn.Linear, int(n_in), int(n_out))
+        with torch.no_grad():
+            nn.init.orthogonal_(linear.weight, gain=out_gain if i == last else hidden_gain, generator=generator)
+            linear.bias.zero_()
+        layers.append(linear)
+        if i != last:
+            layers.append(activation())
+    return nn.Sequential(*layers)
+
+
+def mlp_numpy_layers(module: nn.Sequential) -> NumpyLayers:
+    """The Linear layers of an ``mlp`` as float32 (W.T, b) pairs, laid out for ``x @ W + b``."""
+    return [(np.ascontiguousarray(to_numpy(m.weight).T, dtype=np.float32), to_numpy(m.bias).astype(np.float32))
+            for m in module if isinstance(m, nn.Linear)]
+
+
+def numpy_mlp_forward(layers: NumpyLayers, x: np.ndarray, activation: Callable[[np.ndarray], np.ndarray] = np.tanh
+                      ) -> np.ndarray:
+    """Forward of an ``mlp`` from ``mlp_numpy_layers``: about 5x faster than torch on small batches.
+
+    A torch call costs ~25 µs of dispatch per tiny batch, numpy ~5 µs, and acting calls the policy
+    on a handful of rows every env step. ``activation`` must match the module's (tanh by default).
+    """
+    *hidden, (w_out, b_out) = layers
+    for w, b in hidden:
+        x = x @ w
+        x += b
+        x = activation(x)
+    x = x @ w_out
+    x += b_out
+    return x
+
+
+def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
+    """Two same-depth MLPs on the same input as one: first layers side by side, the rest block-diagonal.
+
+    The output is ``[out_a, out_b]``. Half the numpy calls make a policy+value forward on a few rows
+    about 40% faster; past ~16 rows the zero blocks cost more than the calls saved, so use the two
+    networks separately there.
+    """
+    if len(a) != len(b):
+        raise ValueError(f"cannot stack MLPs of depths {len(a)} and {len(b)}")
+    (wa, ba), (wb, bb) = a[0], b[0]
+    layers = [(np.ascontiguousarray(np.concatenate([wa, wb], axis=1)), np.concatenate([ba, bb]))]
+    for (wa, ba), (wb, bb) in zip(a[1:], b[1:]):
+        w = np.zeros((wa.shape[0] + wb.shape[0], wa.shape[1] + wb.shape[1]), dtype=np.float32)
+        w[:wa.shape[0], :wa.shape[1]], w[wa.shape[0]:, wa.shape[1]:] = wa, wb
+        layers.append((w, np.concatenate([ba, bb])))
+    return layers
+
+
+# ---------------------------------------------------------------------------------------------- distributions
+
+def categorical_log_prob_entropy(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """log π(a) and the entropy of a categorical from its logits, from one log-softmax."""
+    log_p = torch.log_softmax(logits, dim=-1)
+    log_prob = log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+    entropy = -(log_p.exp() * log_p).sum(-1)
+    return log_prob, entropy
+
+
+def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One int64 sample per row by inverse CDF: one uniform per row, reproducible from ``rng``."""
+    cdf = np.exp(logits - logits.max(axis=-1, keepdims=True)).cumsum(axis=-1)
+    u = rng.random(logits.shape[0])[:, None] * cdf[:, -1:]
+    return np.minimum((cdf <= u).sum(axis=-1, dtype=np.int64), logits.shape[-1] - 1)
+
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def diag_gaussian_log_prob_entropy(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor
+                                   ) -> tuple[torch.Tensor, torch.Tensor]:
+    """log π(a) and the entropy of a diagonal Gaussian (summed over the action dimensions)."""
+    z = (actions - mean) * torch.exp(-log_std)
+    log_prob = (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1)
+    entropy = (0.5 + _HALF_LOG_2PI + log_std).sum(-1).expand(mean.shape[:-1])
+    return log_prob, entropy
+
+
+def diag_gaussian_sample_numpy(mean: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """mean + std * ε with ε ~ N(0, I) from ``rng``, float32, unclipped."""
+    return (mean + std * rng.standard_normal(mean.shape, dtype=np.float32)).astype(np.float32, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------- observation statistics
+
+class RunningMeanStd:
+    """Running mean and variance of observations (parallel update of Chan et al.), normalising to ±clip.
+
+    Pure numpy; it sits here because every torch learner normalises observations the same way. The
+    float32 mean and 1/std used by ``normalize`` are cached, so normalising a single row is cheap.
+    """
+
+    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-4) -> None:
+        self.mean = np.zeros(shape, dtype=np.float64)
+        self.var = np.ones(shape, dtype=np.float64)
+        self.count = float(epsilon)  # a pseudo-count keeps the first update from dividing by zero
+        self._refresh()
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape((-1,) + self.mean.shape)
+        if x.shape[0] == 0:
+            return
+        batch_mean, batch_var, batch_count = x.mean(axis=0), x.var(axis=0), float(x.shape[0])
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        self.mean = self.mean + delta * (batch_count / total)
+        m2 = self.var * self.count + batch_var * batch_count + delta ** 2 * (self.count * batch_count / total)
+        self.var = m2 / total
+        self.count = total
+        self._refresh()
+
+    def normalize(self, x: np.ndarray, clip: float) -> np.ndarray:
+        x = (np.asarray(x, dtype=np.float32) - self._mean32) * self._inv_std32
+        np.maximum(x, -clip, out=x)  # not np.clip: its dispatch costs more than the work on a few rows
+        return np.minimum(x, clip, out=x)
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": self.count}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        self.mean = np.array(state["mean"], dtype=np.float64).reshape(self.mean.shape)
+        self.var = np.array(state["var"], dtype=np.float64).reshape(self.var.shape)
+        self.count = float(state["count"])
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._mean32 = self.mean.astype(np.float32)
+        self._inv_std32 = (1.0 / np.sqrt(self.var + 1e-8)).astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------- state as numpy
+
+def module_to_numpy(module: nn.Module, prefix: str = "") -> dict[str, np.ndarray]:
+    """The module's state_dict as copied numpy arrays, keys prefixed (e.g. ``"policy."``)."""
+    return {prefix + k: to_numpy(v).copy() for k, v in module.state_dict().items()}
+
+
+def numpy_to_module(module: nn.Module, arrays: Mapping[str, np.ndarray], prefix: str = "") -> None:
+    """Copy the ``prefix``-ed arrays into the module; the key set and every shape must match exactly."""
+    own = module.state_dict()
+    given = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    if set(given) != set(own):
+        missing, extra = sorted(set(own) - set(given)), sorted(set(given) - set(own))
+        raise ValueError(f"parameters under {prefix!r} do not match the network: missing {missing}, unexpected {extra}")
+    with torch.no_grad():
+        for k, target in own.items():
+            value = np.asarray(given[k])
+            if value.shape != tuple(target.shape):
+                raise ValueError(f"parameter {prefix + k!r} has shape {value.shape}, expected {tuple(target.shape)}")
+            target.copy_(torch.from_numpy(np.array(value, dtype=np.float32 if target.is_floating_point()
+                                                   else value.dtype)))
+
+
+def optimizer_state_to_numpy(optimizer: torch.optim.Optimizer) -> dict[str, Any]:
+    """The optimizer's state_dict with tensors as numpy arrays, int keys as strings, tuples as lists."""
+    sd = optimizer.state_dict()
+
+    def leaf(v: Any) -> Any:
+        if isinstance(v, torch.Tensor):
+            return to_numpy(v).copy()
+        return list(v) if isinstance(v, tuple) else v
+
+    return {"state": {str(i): {k: leaf(v) for k, v in s.items()} for i, s in sd["state"].items()},
+            "param_groups": [{k: leaf(v) for k, v in g.items()} for g in sd["param_groups"]]}
+
+
+def optimizer_state_from_numpy(optimizer: torch.optim.Optimizer, state: Mapping[str, Any]) -> None:
+    """Restore what ``optimizer_state_to_numpy`` returned (moments, step counts, hyperparameters)."""
+    def leaf(v: Any) -> Any:
+        return torch.from_numpy(np.array(v, copy=True)) if isinstance(v, np.ndarray) else v
+
+    groups = []
+    for g in state["param_groups"]:
+        group = {k: leaf(v) for k, v in g.items()}
+        if "betas" in group:
+            group["betas"] = tuple(group["betas"])
+        group["params"] = [int(p) for p in group["params"]]
+        groups.append(group)
+    optimizer.load_state_dict({"state": {int(i): {k: leaf(v) for k, v in s.items()} for i, s in state["state"].items()},
+                               "param_groups": groups})

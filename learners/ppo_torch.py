@@ -1,0 +1,336 @@
+"""PPO in PyTorch (clipped surrogate, GAE, clipped value loss) for either level of the hierarchy.
+
+Reads top to bottom like CleanRL's ppo.py: config, network, act, update, state. The paper trains the
+master and the sub-policies with PPO; the defaults follow the paper and the original code
+(REFERENCE.md), with the paper's 2x64 networks and sub-policy learning rate 3e-4.
+
+Acting runs on a numpy mirror of the weights (refreshed after every update and load): the core
+calls ``act`` on a few rows every env step, where numpy is ~5x cheaper than a torch call. Training
+recomputes log-probabilities and values of the stored actions with the current parameters, because
+the core may have replaced the master's choice by a random one: the learner trains on what ran.
+"""
+from __future__ import annotations
+
+import copy
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from backends.torch import (RunningMeanStd, categorical_log_prob_entropy, categorical_sample_numpy,
+                            configure_threads, derive_seeds, diag_gaussian_log_prob_entropy,
+                            diag_gaussian_sample_numpy, generator_state_from_numpy, generator_state_to_numpy,
+                            make_generator, mlp, mlp_numpy_layers, module_to_numpy, numpy_mlp_forward,
+                            numpy_to_module, optimizer_state_from_numpy, optimizer_state_to_numpy,
+                            stack_mlps_numpy, to_numpy, to_tensor)
+from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
+from mlsh_core.views import View, gae
+
+ADV_NORM_MODES = ("batch", "minibatch", "none")
+_STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is faster (see stack_mlps_numpy)
+
+
+class PPOTorch(Learner):
+    """PPO with separate policy and value MLPs; categorical (Discrete) or diagonal Gaussian (Box) policy."""
+
+    spec = LearnerSpec(name="ppo-torch", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
+                       description="PPO (clip, GAE, value clipping), PyTorch; numpy forward for acting")
+
+    # ------------------------------------------------------------------------------------------ config
+
+    @classmethod
+    def default_config(cls, role: str) -> dict[str, Any]:
+        """Every hyperparameter, overridable by ``--master-opt``/``--sub-opt``.
+
+        - ``lr``: Adam learning rate (paper: master 0.01, sub-policies 3e-4; the original code had 3e-5).
+        - ``minibatch_size`` > 0: minibatches of about that size (the master's 64); otherwise the batch is
+          split into ``num_minibatches`` (the sub-policies' 15). Either way each epoch uses every row
+          once: n rows become round(n / minibatch_size) near-equal minibatches, never a tiny remainder.
+        - ``vf_coef`` 0.5 on a value loss that already has the factor 1/2 (CleanRL's convention). The
+          networks are separate, so with Adam it matters only through the joint gradient-norm clip.
+        - ``clip_vloss``: clip the value change to ±``clip_coef`` around the update's old values and take
+          the worse of clipped and unclipped errors (the original's value clipping).
+        - ``adv_norm``: "batch" standardises advantages over the whole view once (the original, from
+          baselines' pposgd), "minibatch" per minibatch (CleanRL), "none" leaves them raw.
+        - ``normalize_obs``: running mean/std of observations, clipped to ±``obs_clip`` (the original).
+        - ``num_threads``: torch intra-op threads set at construction (<= 0 leaves torch's setting).
+        """
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        master = role == "master"
+        return {
+            "lr": 0.01 if master else 3e-4,
+            "hidden_sizes": (64, 64),
+            "epochs": 10,
+            "minibatch_size": 64 if master else 0,
+            "num_minibatches": 15,
+            "clip_coef": 0.2,
+            "clip_vloss": True,
+            "ent_coef": 0.0,
+            "vf_coef": 0.5,
+            "max_grad_norm": 0.5,  # <= 0 disables clipping
+            "gamma": 0.99,
+            "lam": 0.98,
+            "adv_norm": "batch",
+            "normalize_obs": True,
+            "obs_clip": 5.0,
+            "init_log_std": 0.0,  # Box only: state-independent log-std at the start
+            "adam_eps": 1e-5,
+            "num_threads": 1,
+        }
+
+    # ------------------------------------------------------------------------------------------ network
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, context: LearnerContext,
+                 config: Mapping[str, Any], seed: int) -> None:
+        super().__init__(observation_space, action_space, context, config, seed)
+        cfg = self.config
+        self._check_config(observation_space, action_space)
+        configure_threads(int(cfg["num_threads"]))
+        init_seed, act_seed, shuffle_seed = derive_seeds(seed, 3)
+
+        self._obs_dim = int(np.prod(observation_space.shape))
+        self._discrete = isinstance(action_space, gym.spaces.Discrete)
+        if self._discrete:
+            self._action_start = int(action_space.start)
+            num_outputs = int(action_space.n)
+        else:
+            self._action_shape = tuple(action_space.shape)
+            num_outputs = int(np.prod(self._action_shape))
+        self._num_outputs = num_outputs
+
+        init = make_generator(init_seed)
+        hidden = [int(h) for h in cfg["hidden_sizes"]]
+        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=0.01, generator=init)
+        self.value = mlp([self._obs_dim, *hidden, 1], out_gain=1.0, generator=init)
+        self._params = [*self.policy.parameters(), *self.value.parameters()]
+        self.log_std: nn.Parameter | None = None
+        if not self._discrete:
+            self.log_std = nn.Parameter(torch.full((num_outputs,), float(cfg["init_log_std"])))
+            self._params.append(self.log_std)
+        # fused=True: one kernel for all parameters; the fastest Adam on CPU for these tiny tensors
+        self.optimizer = torch.optim.Adam(self._params, lr=float(cfg["lr"]), eps=float(cfg["adam_eps"]), fused=True)
+
+        self.obs_rms = RunningMeanStd((self._obs_dim,))
+        self._rng = np.random.default_rng(act_seed)  # acting samples
+        self._shuffle = make_generator(shuffle_seed)  # minibatch permutations
+        self._refresh_numpy_mirror()
+
+    def _check_config(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        cfg = self.config
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise ValueError(f"ppo-torch needs a Box observation space, got {observation_space}")
+        if not isinstance(action_space, self.spec.action_spaces):
+            raise ValueError(f"ppo-torch acts in Discrete or Box action spaces, got {action_space}")
+        if cfg["adv_norm"] not in ADV_NORM_MODES:
+            raise ValueError(f"adv_norm must be one of {ADV_NORM_MODES}, got {cfg['adv_norm']!r}")
+        if int(cfg["epochs"]) < 1:
+            raise ValueError(f"epochs must be >= 1, got {cfg['epochs']}")
+        if int(cfg["minibatch_size"]) <= 0 and int(cfg["num_minibatches"]) <= 0:
+            raise ValueError("set minibatch_size > 0 or num_minibatches > 0")
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """Observations as the networks see them: flat float32, normalised and clipped if configured."""
+        x = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs_dim)
+        return self.obs_rms.normalize(x, float(self.config["obs_clip"])) if self.config["normalize_obs"] else x
+
+    def _refresh_numpy_mirror(self) -> None:
+        self._np_policy = mlp_numpy_layers(self.policy)
+        self._np_value = mlp_numpy_layers(self.value)
+        self._np_stacked = stack_mlps_numpy(self._np_policy, self._np_value)
+        self._np_std = None if self.log_std is None else np.exp(to_numpy(self.log_std)).astype(np.float32)
+
+    def _log_prob_entropy(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self._discrete:
+            return categorical_log_prob_entropy(self.policy(obs), actions)
+        return diag_gaussian_log_prob_entropy(self.policy(obs), self.log_std, actions)
+
+    # ------------------------------------------------------------------------------------------ act
+
+    def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).
+
+        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs).
+        """
+        x = self.normalize(obs)
+        if x.shape[0] <= _STACKED_MAX_ROWS:
+            out = numpy_mlp_forward(self._np_stacked, x)
+            head, value = out[:, :self._num_outputs], out[:, self._num_outputs]
+        else:
+            head, value = numpy_mlp_forward(self._np_policy, x), numpy_mlp_forward(self._np_value, x)[:, 0]
+        if self._discrete:
+            actions = categorical_sample_numpy(head, self._rng)
+            if self._action_start:
+                actions += self._action_start
+        else:
+            actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
+        return actions, {"value": value.astype(np.float32)}
+
+    # ------------------------------------------------------------------------------------------ update
+
+    def update(self, view: View) -> dict[str, float]:
+        """Epochs of clipped-surrogate minibatch steps on the view.
+
+        Returns the means over all minibatch steps of policy_loss, value_loss and entropy; approx_kl and
+        clip_fraction over all rows seen; explained_variance of the update's starting values (NaN when the
+        returns are constant). An empty view returns {} and changes nothing.
+        """
+        n = len(view)
+        if n == 0:
+            return {}
+        cfg = self.config
+        _check_finite(view)
+        given = {"advantages", "returns"} & set(view.extras)
+        if len(given) == 1:
+            raise ValueError(f"view.extras has {given.pop()!r} without its partner; give both advantages and "
+                             "returns, or neither")
+        actions = self._actions_tensor(view.actions, n)  # validated before anything changes
+        if cfg["normalize_obs"]:
+            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
+
+        # What the current parameters say about the executed actions: the "old" policy of this update.
+        obs = to_tensor(self.normalize(view.obs))
+        with torch.no_grad():
+            old_log_prob, _ = self._log_prob_entropy(obs, actions)
+            old_values = self.value(obs).squeeze(-1)
+            next_values = self.value(to_tensor(self.normalize(view.next_obs))).squeeze(-1)
+        values = to_numpy(old_values)
+        if given:
+            advantages = np.asarray(view.extras["advantages"], dtype=np.float32).reshape(n)
+            returns = np.asarray(view.extras["returns"], dtype=np.float32).reshape(n)
+        else:
+            advantages = gae(view.rewards, values, to_numpy(next_values), view.terminated, view.ends,
+                             float(cfg["gamma"]), float(cfg["lam"]))
+            returns = advantages + values
+        if cfg["adv_norm"] == "batch":
+            adv64 = advantages.astype(np.float64)  # float32 sums overflow on huge rewards before the loss check
+            advantages = ((adv64 - adv64.mean()) / (adv64.std() + 1e-8)).astype(np.float32)
+        adv_t, ret_t = to_tensor(advantages), to_tensor(returns)
+
+        clip, ent_coef, vf_coef = float(cfg["clip_coef"]), float(cfg["ent_coef"]), float(cfg["vf_coef"])
+        max_grad_norm = float(cfg["max_grad_norm"])
+        per_row = torch.stack([old_log_prob, old_values, adv_t, ret_t], dim=1)
+        bounds = np.linspace(0, n, self._num_minibatches(n) + 1).round().astype(int)
+        losses, ratios, log_ratios = [], [], []
+        for _ in range(int(cfg["epochs"])):
+            # One gather per epoch; the minibatches are then contiguous slices (cheaper than indexing each).
+            permutation = torch.randperm(n, generator=self._shuffle)
+            epoch_obs, epoch_actions, epoch_rows = obs[permutation], actions[permutation], per_row[permutation]
+            for start, stop in zip(bounds[:-1], bounds[1:]):
+                mb_old_log_prob, mb_old_values, mb_adv, mb_returns = epoch_rows[start:stop].unbind(1)
+                if cfg["adv_norm"] == "minibatch":
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std(correction=0) + 1e-8)
+                log_prob, entropy = self._log_prob_entropy(epoch_obs[start:stop], epoch_actions[start:stop])
+                log_ratio = log_prob - mb_old_log_prob
+                ratio = log_ratio.exp()
+                policy_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - clip, 1 + clip)).mean()
+
+                new_values = self.value(epoch_obs[start:stop]).squeeze(-1)
+                if cfg["clip_vloss"]:
+                    clipped = mb_old_values + (new_values - mb_old_values).clamp(-clip, clip)
+                    value_loss = 0.5 * torch.max((new_values - mb_returns).square(),
+                                                 (clipped - mb_returns).square()).mean()
+                else:
+                    value_loss = 0.5 * (new_values - mb_returns).square().mean()
+                entropy = entropy.mean()
+                loss = policy_loss + vf_coef * value_loss
+                if ent_coef:  # with the default 0 the entropy stays out of the backward pass (~10% of a step)
+                    loss = loss - ent_coef * entropy
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(
+                        f"ppo-torch ({self.context.role} {self.context.index}) loss became {loss.item()} "
+                        f"(policy {policy_loss.item()}, value {value_loss.item()}); the update stopped at this "
+                        f"minibatch (earlier steps were applied); try a lower lr (now {cfg['lr']}) or check the "
+                        f"rewards' scale")
+
+                for p in self._params:  # cheaper than optimizer.zero_grad on ~1 ms steps
+                    p.grad = None
+                loss.backward()
+                if max_grad_norm > 0:
+                    nn.utils.clip_grad_norm_(self._params, max_grad_norm, foreach=True)
+                self.optimizer.step()
+                losses.append(torch.stack([policy_loss, value_loss, entropy]).detach())
+                ratios.append(ratio.detach())
+                log_ratios.append(log_ratio.detach())
+        self._refresh_numpy_mirror()
+
+        policy_loss, value_loss, entropy = torch.stack(losses).mean(0).tolist()
+        ratio, log_ratio = torch.cat(ratios), torch.cat(log_ratios)
+        approx_kl = ((ratio - 1) - log_ratio).mean().item()  # the low-variance k3 estimator, over all rows
+        clip_fraction = ((ratio - 1).abs() > clip).float().mean().item()
+        var_returns = float(np.var(returns))
+        explained = float("nan") if var_returns == 0 else 1.0 - float(np.var(returns - values)) / var_returns
+        return {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy, "approx_kl": approx_kl,
+                "clip_fraction": clip_fraction, "explained_variance": explained}
+
+    def _num_minibatches(self, n: int) -> int:
+        size = int(self.config["minibatch_size"])
+        count = max(1, round(n / size)) if size > 0 else int(self.config["num_minibatches"])
+        return min(count, n)
+
+    def _actions_tensor(self, actions: np.ndarray, n: int) -> torch.Tensor:
+        if self._discrete:
+            index = np.asarray(actions).reshape(n).astype(np.int64) - self._action_start
+            if index.size and (index.min() < 0 or index.max() >= self._num_outputs):
+                raise ValueError(f"view.actions outside {self.action_space}: {np.unique(index + self._action_start)}")
+            return torch.as_tensor(index)
+        return to_tensor(np.asarray(actions, dtype=np.float32).reshape(n, self._num_outputs))
+
+    # ------------------------------------------------------------------------------------------ state
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """``policy.*`` and ``value.*`` weights (and ``log_std`` for Box), as copied float32 arrays."""
+        params = {**module_to_numpy(self.policy, "policy."), **module_to_numpy(self.value, "value.")}
+        if self.log_std is not None:
+            params["log_std"] = to_numpy(self.log_std).copy()
+        return params
+
+    def load_parameters(self, params: Mapping[str, np.ndarray]) -> None:
+        """Set the weights (optimizer moments and statistics stay, as the original's master reset did)."""
+        expected = set(self.parameters())
+        if set(params) != expected:
+            raise ValueError(f"parameters do not match this learner: missing {sorted(expected - set(params))}, "
+                             f"unexpected {sorted(set(params) - expected)}")
+        numpy_to_module(self.policy, {k: v for k, v in params.items() if k.startswith("policy.")}, "policy.")
+        numpy_to_module(self.value, {k: v for k, v in params.items() if k.startswith("value.")}, "value.")
+        if self.log_std is not None:
+            log_std = np.asarray(params["log_std"], dtype=np.float32)
+            if log_std.shape != tuple(self.log_std.shape):
+                raise ValueError(f"log_std has shape {log_std.shape}, expected {tuple(self.log_std.shape)}")
+            with torch.no_grad():
+                self.log_std.copy_(torch.from_numpy(log_std.copy()))
+        self._refresh_numpy_mirror()
+
+    def state(self) -> dict[str, Any]:
+        """Parameters, Adam state, observation statistics and both RNG states: an exact resume point."""
+        return {"parameters": self.parameters(),
+                "optimizer": optimizer_state_to_numpy(self.optimizer),
+                "obs_rms": self.obs_rms.state(),
+                "numpy_rng": copy.deepcopy(self._rng.bit_generator.state),
+                "torch_rng": generator_state_to_numpy(self._shuffle)}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what ``state()`` returned; afterwards act and update continue exactly as the original's.
+
+        Adam's ``lr`` and ``eps`` come from this learner's config, not the saved state, so a resumed run
+        can change them.
+        """
+        self.load_parameters(state["parameters"])
+        optimizer_state_from_numpy(self.optimizer, state["optimizer"])
+        for group in self.optimizer.param_groups:
+            group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
+        self.obs_rms.load_state(state["obs_rms"])
+        self._rng.bit_generator.state = copy.deepcopy(dict(state["numpy_rng"]))
+        generator_state_from_numpy(self._shuffle, state["torch_rng"])
+
+
+def _check_finite(view: View) -> None:
+    """Refuse non-finite inputs before anything changes, naming the field (NaN would spread silently)."""
+    for name in ("obs", "rewards", "next_obs"):
+        if not np.all(np.isfinite(getattr(view, name))):
+            raise FloatingPointError(f"view.{name} contains NaN or inf; ppo-torch refuses to update on it")
+    for name in ("advantages", "returns"):
+        if name in view.extras and not np.all(np.isfinite(view.extras[name])):
+            raise FloatingPointError(f"view.extras[{name!r}] contains NaN or inf; ppo-torch refuses to update on it")

@@ -1,0 +1,391 @@
+"""PPOTorch: protocol conformance, numpy/torch parity, determinism, state round trips, learning sanity."""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import backends.torch as bt  # noqa: E402
+import learners.ppo_torch as ppo_module  # noqa: E402
+from learners.ppo_torch import PPOTorch  # noqa: E402
+from mlsh_core.learner import Learner, LearnerContext, check_learner_fits  # noqa: E402
+from mlsh_core.views import View, gae  # noqa: E402
+
+OBS_SPACE = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
+
+
+def make(role: str = "master", action_space: gym.Space = gym.spaces.Discrete(5), config: dict | None = None,
+         seed: int = 0, obs_space: gym.Space = OBS_SPACE) -> PPOTorch:
+    ctx = LearnerContext(role=role, index=0, num_envs=8, macro_duration=10, warmup=9, joint=1, rollout_steps=2000)
+    return PPOTorch(obs_space, action_space, ctx, config or {}, seed)
+
+
+def make_view(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, *, next_obs: np.ndarray | None = None,
+              terminated: np.ndarray | None = None, ends: np.ndarray | None = None,
+              extras: dict | None = None) -> View:
+    n = len(rewards)
+    return View(obs=obs, actions=actions, rewards=np.asarray(rewards, dtype=np.float32),
+                next_obs=obs if next_obs is None else next_obs,
+                terminated=np.ones(n, bool) if terminated is None else terminated,
+                ends=np.ones(n, bool) if ends is None else ends, durations=np.ones(n, np.int64),
+                env_ids=np.zeros(n, np.int64), master_actions=np.zeros(n, np.int64), extras=extras or {})
+
+
+def random_view(learner: PPOTorch, n: int = 100, seed: int = 1, obs_dim: int = 6) -> View:
+    """A multi-step view (segments of 10, some terminated) from the learner's own actions."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(2.0, 3.0, (n, obs_dim)).astype(np.float32)
+    actions, _ = learner.act(obs, np.zeros(n, np.int64), True)
+    ends = np.zeros(n, bool)
+    ends[9::10] = True
+    terminated = ends & (rng.random(n) < 0.5)
+    return make_view(obs, actions, rng.random(n), next_obs=np.roll(obs, -1, axis=0), terminated=terminated, ends=ends)
+
+
+def torch_forward(learner: PPOTorch, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    with torch.no_grad():
+        x = torch.as_tensor(learner.normalize(obs))
+        return learner.policy(x).numpy(), learner.value(x).squeeze(-1).numpy()
+
+
+def assert_same_arrays(a: dict, b: dict) -> None:
+    assert set(a) == set(b)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+# ---------------------------------------------------------------------------------------------- protocol
+
+def test_spec_and_protocol() -> None:
+    assert issubclass(PPOTorch, Learner)
+    assert PPOTorch.spec.name == "ppo-torch"
+    assert PPOTorch.spec.roles == ("master", "sub")
+    for role in ("master", "sub"):
+        check_learner_fits(PPOTorch, role, gym.spaces.Discrete(3))
+        check_learner_fits(PPOTorch, role, gym.spaces.Box(-1, 1, (2,)))
+    with pytest.raises(ValueError):
+        check_learner_fits(PPOTorch, "sub", gym.spaces.MultiBinary(3))
+
+
+def test_default_config_follows_the_paper() -> None:
+    master, sub = PPOTorch.default_config("master"), PPOTorch.default_config("sub")
+    assert master["lr"] == 0.01 and master["minibatch_size"] == 64
+    assert sub["lr"] == 3e-4 and sub["minibatch_size"] == 0 and sub["num_minibatches"] == 15
+    for cfg in (master, sub):
+        got = (cfg["clip_coef"], cfg["epochs"], cfg["ent_coef"], cfg["gamma"], cfg["lam"])
+        assert got == (0.2, 10, 0.0, 0.99, 0.98)
+        assert cfg["clip_vloss"] and cfg["normalize_obs"] and cfg["obs_clip"] == 5.0
+        assert tuple(cfg["hidden_sizes"]) == (64, 64)
+
+
+def test_unknown_or_bad_config_raises() -> None:
+    with pytest.raises(ValueError, match="unknown option"):
+        make(config={"learning_rate": 1e-3})
+    with pytest.raises(ValueError, match="adv_norm"):
+        make(config={"adv_norm": "sometimes"})
+    with pytest.raises(ValueError, match="Box observation"):
+        make(obs_space=gym.spaces.Discrete(4))
+
+
+# ---------------------------------------------------------------------------------------------- acting
+
+@pytest.mark.parametrize("n", [1, 5, 16, 17, 40])
+def test_numpy_act_matches_torch_forward_discrete(n: int) -> None:
+    learner = make()
+    learner.update(random_view(learner, 64))  # a non-trivial normaliser and trained weights
+    obs = np.random.default_rng(2).normal(2.0, 3.0, (n, 6)).astype(np.float32)
+    logits, values = torch_forward(learner, obs)
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = learner.state()["numpy_rng"]
+    actions, extras = learner.act(obs, np.zeros(n, np.int64), True)
+    assert actions.dtype == np.int64 and actions.shape == (n,)
+    assert extras["value"].dtype == np.float32
+    np.testing.assert_allclose(extras["value"], values, rtol=1e-5, atol=1e-5)
+    cdf = np.cumsum(torch.softmax(torch.as_tensor(logits, dtype=torch.float64), -1).numpy(), axis=1)
+    expected = (cdf < rng.random((n, 1))).sum(1)
+    np.testing.assert_array_equal(actions, expected)
+
+
+@pytest.mark.parametrize("n", [1, 40])
+def test_numpy_act_matches_torch_forward_box(n: int) -> None:
+    learner = make("sub", gym.spaces.Box(-1, 1, (3,), np.float64), config={"init_log_std": -0.5})
+    obs = np.random.default_rng(2).normal(size=(n, 6)).astype(np.float32)
+    mean, values = torch_forward(learner, obs)
+    rng = np.random.Generator(np.random.PCG64())
+    rng.bit_generator.state = learner.state()["numpy_rng"]
+    actions, extras = learner.act(obs, np.zeros(n, np.int64), False)
+    assert actions.dtype == np.float32 and actions.shape == (n, 3)
+    expected = mean + np.exp(-0.5) * rng.standard_normal((n, 3), dtype=np.float32)
+    np.testing.assert_allclose(actions, expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(extras["value"], values, rtol=1e-5, atol=1e-5)
+
+
+def test_backend_numpy_forward_and_stacking_match_torch() -> None:
+    gen = bt.make_generator(3)
+    a, b = bt.mlp([4, 32, 32, 3], out_gain=0.01, generator=gen), bt.mlp([4, 32, 32, 1], generator=gen)
+    x = np.random.default_rng(0).normal(size=(7, 4)).astype(np.float32)
+    with torch.no_grad():
+        ta, tb = a(torch.as_tensor(x)).numpy(), b(torch.as_tensor(x)).numpy()
+    la, lb = bt.mlp_numpy_layers(a), bt.mlp_numpy_layers(b)
+    np.testing.assert_allclose(bt.numpy_mlp_forward(la, x), ta, atol=1e-6)
+    np.testing.assert_allclose(bt.numpy_mlp_forward(bt.stack_mlps_numpy(la, lb), x), np.hstack([ta, tb]), atol=1e-6)
+    w = a[0].weight.detach().numpy()  # orthogonal rows, gain sqrt(2)
+    np.testing.assert_allclose(w.T @ w, 2.0 * np.eye(4), atol=1e-5)
+
+
+def test_discrete_with_nonzero_start_and_multidim_obs() -> None:
+    obs_space = gym.spaces.Box(-1, 1, (2, 3), np.float32)
+    learner = make(action_space=gym.spaces.Discrete(3, start=1), obs_space=obs_space)
+    obs = np.random.default_rng(0).uniform(-1, 1, (50, 2, 3)).astype(np.float32)
+    actions, _ = learner.act(obs, np.zeros(50, np.int64), True)
+    assert set(actions.tolist()) <= {1, 2, 3} and len(set(actions.tolist())) > 1
+    stats = learner.update(make_view(obs, actions, (actions == 2).astype(np.float32)))
+    assert np.isfinite(stats["policy_loss"])
+
+
+# ---------------------------------------------------------------------------------------------- determinism
+
+def test_same_seed_same_learner_and_global_rngs_untouched() -> None:
+    torch_state, numpy_state = torch.get_rng_state(), np.random.get_state()
+    a, b, c = make(seed=7), make(seed=7), make(seed=8)
+    assert_same_arrays(a.parameters(), b.parameters())
+    assert not np.array_equal(a.parameters()["policy.0.weight"], c.parameters()["policy.0.weight"])
+    obs = np.random.default_rng(0).normal(size=(20, 6)).astype(np.float32)
+    for _ in range(3):
+        (xa, ea), (xb, eb) = a.act(obs, np.zeros(20, np.int64), True), b.act(obs, np.zeros(20, np.int64), True)
+        np.testing.assert_array_equal(xa, xb)
+        np.testing.assert_array_equal(ea["value"], eb["value"])
+    assert a.update(random_view(a)) == b.update(random_view(b))
+    assert_same_arrays(a.parameters(), b.parameters())
+    assert torch.equal(torch.get_rng_state(), torch_state)
+    new_numpy_state = np.random.get_state()
+    assert new_numpy_state[0] == numpy_state[0] and np.array_equal(new_numpy_state[1], numpy_state[1])
+
+
+def test_parameters_round_trip() -> None:
+    a, b = make("sub", gym.spaces.Box(-1, 1, (2,)), seed=1), make("sub", gym.spaces.Box(-1, 1, (2,)), seed=2)
+    a.update(random_view(a))
+    params = a.parameters()
+    assert "log_std" in params and all(v.dtype == np.float32 for v in params.values())
+    b.load_parameters(params)
+    assert_same_arrays(b.parameters(), params)
+    params["log_std"][:] = 99.0  # the returned arrays are copies
+    assert not np.any(a.parameters()["log_std"] == 99.0)
+    obs = np.random.default_rng(0).normal(size=(4, 6)).astype(np.float32)
+    b.load_state({**b.state(), "obs_rms": a.state()["obs_rms"]})  # same normaliser: acting must agree
+    values_a, values_b = a.act(obs, np.zeros(4), False)[1]["value"], b.act(obs, np.zeros(4), False)[1]["value"]
+    np.testing.assert_array_equal(values_a, values_b)
+    with pytest.raises(ValueError, match="missing"):
+        b.load_parameters({k: v for k, v in a.parameters().items() if k != "log_std"})
+    bad = a.parameters()
+    bad["policy.0.weight"] = bad["policy.0.weight"][:, :3]
+    with pytest.raises(ValueError, match="shape"):
+        b.load_parameters(bad)
+
+
+def _walk_leaves(tree, path=""):
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            assert isinstance(k, str), f"non-string key at {path}"
+            yield from _walk_leaves(v, f"{path}/{k}")
+    else:
+        yield path, tree
+
+
+@pytest.mark.parametrize("action_space", [gym.spaces.Discrete(5), gym.spaces.Box(-1, 1, (2,))])
+def test_state_round_trip_continues_identically(action_space: gym.Space) -> None:
+    a, b = make("sub", action_space, seed=3), make("sub", action_space, seed=4)
+    for i in range(2):
+        a.update(random_view(a, seed=10 + i))
+    state = a.state()
+    for path, leaf in _walk_leaves(state):
+        assert isinstance(leaf, np.ndarray) or json.dumps(leaf), path
+    b.load_state(state)
+    obs = np.random.default_rng(5).normal(size=(30, 6)).astype(np.float32)
+    for _ in range(2):
+        (xa, ea), (xb, eb) = a.act(obs, np.zeros(30), True), b.act(obs, np.zeros(30), True)
+        np.testing.assert_array_equal(xa, xb)
+        np.testing.assert_array_equal(ea["value"], eb["value"])
+        view = random_view(a, seed=20)
+        random_view(b, seed=20)  # keep b's acting RNG in step with a's
+        assert a.update(view) == b.update(view)
+        assert_same_arrays(a.parameters(), b.parameters())
+    # the state is a snapshot, not a live alias
+    state["parameters"]["value.0.bias"][:] = 5.0
+    assert not np.any(a.parameters()["value.0.bias"] == 5.0)
+
+
+# ---------------------------------------------------------------------------------------------- update
+
+def test_empty_view_changes_nothing() -> None:
+    learner = make()
+    before = learner.state()
+    empty = make_view(np.zeros((0, 6), np.float32), np.zeros(0, np.int64), np.zeros(0))
+    assert learner.update(empty) == {}
+    after = learner.state()
+    assert_same_arrays(before["parameters"], after["parameters"])
+    np.testing.assert_array_equal(before["torch_rng"], after["torch_rng"])
+    assert before["obs_rms"]["count"] == after["obs_rms"]["count"]
+
+
+def test_update_returns_the_diagnostics() -> None:
+    learner = make()
+    stats = learner.update(random_view(learner))
+    assert set(stats) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance"}
+    assert all(isinstance(v, float) and np.isfinite(v) for v in stats.values())
+
+
+def test_gae_runs_on_recomputed_values_after_the_normaliser_update(monkeypatch) -> None:
+    learner = make()
+    view = random_view(learner, 50)
+    seen = {}
+
+    def spy(rewards, values, next_values, terminated, ends, gamma, lam):
+        seen.update(values=values, next_values=next_values, gamma=gamma, lam=lam)
+        return gae(rewards, values, next_values, terminated, ends, gamma, lam)
+
+    monkeypatch.setattr(ppo_module, "gae", spy)
+    probe = make()  # same seed: same weights; its normaliser updated the way update() must do it first
+    probe.obs_rms.update(view.obs)
+    _, values = torch_forward(probe, view.obs)
+    _, next_values = torch_forward(probe, view.next_obs)
+    learner.update(view)
+    np.testing.assert_allclose(seen["values"], values, atol=1e-6)
+    np.testing.assert_allclose(seen["next_values"], next_values, atol=1e-6)
+    assert (seen["gamma"], seen["lam"]) == (0.99, 0.98)
+
+
+def test_act_time_extras_are_not_trusted() -> None:
+    """The executed action's log-prob and value are recomputed (the core may swap a master's choice)."""
+    a, b = make(seed=5), make(seed=5)
+    view = random_view(a)
+    random_view(b)
+    n = len(view)
+    lying = make_view(view.obs, view.actions, view.rewards, next_obs=view.next_obs, terminated=view.terminated,
+                      ends=view.ends, extras={"value": np.full(n, 100.0, np.float32),
+                                              "log_prob": np.zeros(n, np.float32)})
+    assert a.update(view) == b.update(lying)
+    assert_same_arrays(a.parameters(), b.parameters())
+
+
+def test_given_advantages_and_returns_are_used() -> None:
+    n = 200
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(n, 6)).astype(np.float32)
+    actions = rng.integers(0, 2, n)
+    advantages = np.where(actions == 1, 1.0, -1.0).astype(np.float32)
+    extras = {"advantages": advantages, "returns": np.zeros(n, np.float32)}
+    a, b, c = make(action_space=gym.spaces.Discrete(2)), make(action_space=gym.spaces.Discrete(2)), \
+        make(action_space=gym.spaces.Discrete(2))
+    # the rewards say action 0 is right, the given advantages say action 1: the advantages must win
+    rewards = (actions == 0).astype(np.float32)
+    a.update(make_view(obs, actions, rewards, extras=extras))
+    b.update(make_view(obs, actions, 1 - rewards, extras=extras))  # rewards are ignored when advantages are given
+    c.update(make_view(obs, actions, rewards))
+    assert_same_arrays(a.parameters(), b.parameters())
+    logits_a, _ = torch_forward(a, obs)
+    logits_c, _ = torch_forward(c, obs)
+    assert np.mean(logits_a[:, 1] > logits_a[:, 0]) > 0.9
+    assert np.mean(logits_c[:, 0] > logits_c[:, 1]) > 0.9
+    with pytest.raises(ValueError, match="partner"):
+        c.update(make_view(obs, actions, rewards, extras={"advantages": advantages}))
+
+
+@pytest.mark.parametrize("role,n,steps_per_epoch", [("master", 2000, 31), ("master", 200, 3), ("master", 10, 1),
+                                                    ("sub", 300, 15), ("sub", 7, 7)])
+def test_minibatch_count(role: str, n: int, steps_per_epoch: int) -> None:
+    learner = make(role, config={"epochs": 2})
+    learner.update(random_view(learner, n))
+    steps = {float(s["step"]) for s in learner.optimizer.state.values()}
+    assert steps == {2.0 * steps_per_epoch}
+
+
+def test_non_finite_inputs_and_losses_raise() -> None:
+    learner = make()
+    view = random_view(learner)
+    before = learner.state()
+    bad = make_view(view.obs, view.actions, np.where(np.arange(len(view)) == 3, np.nan, view.rewards))
+    with pytest.raises(FloatingPointError, match="rewards"):
+        learner.update(bad)
+    assert before["obs_rms"]["count"] == learner.state()["obs_rms"]["count"]  # refused before any change
+    huge = make_view(view.obs, view.actions, np.full(len(view), 1e30, np.float32))
+    with pytest.raises(FloatingPointError, match="loss"):
+        learner.update(huge)
+
+
+# ---------------------------------------------------------------------------------------------- learning sanity
+
+def test_learns_a_contextual_bandit_discrete() -> None:
+    """One-step bandit: the right action of Discrete(2) is the sign of the observation."""
+    learner = make("master", gym.spaces.Discrete(2), seed=0, obs_space=gym.spaces.Box(-1, 1, (1,), np.float32))
+    rng = np.random.default_rng(0)
+    start, accuracy = time.perf_counter(), 0.0
+    for _ in range(15):
+        obs = rng.uniform(-1, 1, (256, 1)).astype(np.float32)
+        actions, _ = learner.act(obs, np.zeros(256, np.int64), True)
+        accuracy = float(np.mean(actions == (obs[:, 0] > 0)))
+        if accuracy > 0.95:
+            break
+        learner.update(make_view(obs, actions, (actions == (obs[:, 0] > 0)).astype(np.float32)))
+    assert accuracy > 0.95
+    assert time.perf_counter() - start < 10
+
+
+def test_moves_the_gaussian_mean_toward_the_target_box() -> None:
+    target = np.array([0.7, -0.5], np.float32)
+    learner = make("sub", gym.spaces.Box(-1, 1, (2,), np.float32), seed=0)
+    rng = np.random.default_rng(0)
+    probe = rng.uniform(-1, 1, (256, 6)).astype(np.float32)
+    initial = np.abs(torch_forward(learner, probe)[0].mean(0) - target).max()
+    for _ in range(6):
+        obs = rng.uniform(-1, 1, (512, 6)).astype(np.float32)
+        actions, _ = learner.act(obs, np.zeros(512, np.int64), True)
+        learner.update(make_view(obs, actions, -((actions - target) ** 2).sum(1)))
+    final = np.abs(torch_forward(learner, probe)[0].mean(0) - target).max()
+    assert final < 0.5 * initial
+
+
+def test_out_of_range_actions_are_refused() -> None:
+    learner = make(action_space=gym.spaces.Discrete(3))
+    obs = np.zeros((4, 6), np.float32)
+    with pytest.raises(ValueError, match="outside"):
+        learner.update(make_view(obs, np.array([0, 1, 2, 3]), np.zeros(4)))
+
+
+def test_load_state_keeps_this_learners_lr() -> None:
+    a, b = make(), make(config={"lr": 1e-3})
+    a.update(random_view(a))
+    b.load_state(a.state())
+    assert b.optimizer.param_groups[0]["lr"] == 1e-3
+
+
+# ---------------------------------------------------------------------------------------------- with the core
+
+@pytest.mark.parametrize("switch_mode", ["truncate", "across"])
+def test_trains_on_the_cores_views(switch_mode: str) -> None:
+    """A real hierarchical rollout (CartPole, 2 sub-policies, N=5) feeds both levels' updates."""
+    from mlsh_core.rollout import collect_rollout
+    from mlsh_core.views import master_view, sub_policy_views
+
+    env = gym.make_vec("CartPole-v1", num_envs=3, vectorization_mode="sync",
+                       vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
+    obs_space, act_space = env.single_observation_space, env.single_action_space
+    ctx = LearnerContext(role="master", index=0, num_envs=3, macro_duration=5, warmup=1, joint=1, rollout_steps=60)
+    master = PPOTorch(obs_space, gym.spaces.Discrete(2), ctx, {}, seed=0)
+    subs = [PPOTorch(obs_space, act_space, dataclasses.replace(ctx, role="sub", index=k), {}, seed=k + 1)
+            for k in range(2)]
+    rollout = collect_rollout(env, master, subs, task=None, steps=60, macro_duration=5,
+                              rng=np.random.default_rng(0), env_ids=np.arange(3), random_choice_prob=0.1,
+                              train_subs=True, bootstrap_sub_values=switch_mode == "across")
+    env.close()
+    stats = master.update(master_view(rollout))
+    assert np.isfinite(stats["policy_loss"]) and np.isfinite(stats["value_loss"])
+    for sub, view in zip(subs, sub_policy_views(rollout, switch_mode, gamma=0.99, lam=0.98)):
+        stats = sub.update(view)
+        assert len(view) == 0 or np.isfinite(stats["value_loss"])

@@ -1,0 +1,114 @@
+"""The meta-loop with scripted learners: task-mixed φ updates, staggering, state round trip, NaN stops."""
+import math
+
+import numpy as np
+import pytest
+
+from conftest import ScriptedLearner
+from mlsh_core import registry
+from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
+
+
+@pytest.fixture(autouse=True)
+def test_names(monkeypatch):
+    monkeypatch.setitem(registry.BUILTIN["mlsh.tasks"], "count", "conftest:CountTasks")
+    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "scripted", "conftest:ScriptedLearner")
+    registry.available.cache_clear()
+    yield
+    registry.available.cache_clear()
+
+
+def _cfg(**kw):
+    base = dict(task="count", master="scripted", sub="scripted", groups=3, warmup=2, joint=1, rollout_steps=12,
+                envs_per_group=2, total_steps=10_000, seed=1)
+    return RunConfig(**{**base, **kw})
+
+
+def test_sub_updates_mix_the_joint_groups_and_stagger_keeps_phi_busy():
+    t = MetaTrainer(_cfg())
+    updates_per_iteration = []
+    for _ in range(9):
+        before = [len(s.views) for s in t.subs]
+        results, _ = t.step()
+        joint = [r.group for r in results if r.phase == "joint"]
+        got = [len(s.views) - b for s, b in zip(t.subs, before)]
+        updates_per_iteration.append((joint, got))
+    # W=2, U=1, G=3: offsets 0, 1, 2 -> from iteration 2 on exactly one group is in its joint phase
+    assert [j for j, _ in updates_per_iteration] == [[], [], [0], [1], [2], [0], [1], [2], [0]]
+    for joint, got in updates_per_iteration[2:]:
+        assert sum(got) >= 1
+    assert t.env_steps == 9 * 3 * 12
+    t.close()
+
+
+def test_without_stagger_all_groups_join_together_and_views_are_concatenated():
+    t = MetaTrainer(_cfg(stagger=False))
+    for _ in range(3):
+        results, _ = t.step()
+    assert all(r.phase == "joint" for r in results)
+    total = sum(len(s.views[-1]) for s in t.subs if s.views)
+    assert total == 3 * 12  # every step of every joint group, once
+    t.close()
+
+
+def test_bad_settings_name_the_setting():
+    for field in ("warmup", "macro_duration", "num_subs", "rollout_steps"):
+        with pytest.raises(ValueError, match=field):
+            MetaTrainer(_cfg(**{field: 0}))
+    with pytest.raises(registry.UnknownNameError, match="valid: .*count"):
+        MetaTrainer(_cfg(task="nope"))
+    with pytest.raises(registry.UnknownNameError, match="not installed"):
+        MetaTrainer(_cfg(master="dqn"))
+
+
+def test_role_and_action_space_are_checked_before_training(monkeypatch):
+    import gymnasium as gym
+
+    class BoxOnly(ScriptedLearner):
+        spec = ScriptedLearner.spec.__class__("boxonly", ("sub",), (gym.spaces.Box,))
+
+    monkeypatch.setattr("conftest.BoxOnly", BoxOnly, raising=False)
+    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "boxonly", "conftest:BoxOnly")
+    registry.available.cache_clear()
+    with pytest.raises(ValueError, match="cannot be the master"):
+        MetaTrainer(_cfg(master="boxonly"))
+    with pytest.raises(ValueError, match="action spaces: Box"):
+        MetaTrainer(_cfg(sub="boxonly"))
+
+
+def test_nan_reward_stops_training_and_keeps_the_last_checkpoint(tmp_path, monkeypatch):
+    t = MetaTrainer(_cfg(total_steps=3 * 36, checkpoint_every=1), tmp_path)
+    t.train()
+    saved = (tmp_path / "checkpoint.mlsh").read_bytes()
+    t2 = MetaTrainer.from_checkpoint(tmp_path, total_steps=10 * 36)
+    import conftest
+
+    original = conftest.CountEnv.step
+
+    def bad_step(self, action):
+        obs, r, term, trunc, info = original(self, action)
+        return obs, (math.nan if self.t == 3 else r), term, trunc, info
+
+    monkeypatch.setattr(conftest.CountEnv, "step", bad_step)
+    with pytest.raises(TrainingError, match="non-finite reward"):
+        t2.train()
+    assert (tmp_path / "checkpoint.mlsh").read_bytes() == saved
+    assert MetaTrainer.from_checkpoint(tmp_path).iteration == 3
+
+
+def test_nan_loss_stops_training(tmp_path, monkeypatch):
+    monkeypatch.setattr(ScriptedLearner, "update", lambda self, view: {"loss": float("nan")})
+    with pytest.raises(TrainingError, match="non-finite loss"):
+        MetaTrainer(_cfg(), tmp_path).train()
+
+
+def test_state_round_trip_and_resume_equal_uninterrupted(tmp_path):
+    full = MetaTrainer(_cfg(total_steps=6 * 36), tmp_path / "full")
+    full.train()
+    part = MetaTrainer(_cfg(total_steps=3 * 36), tmp_path / "part")
+    part.train()
+    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
+    assert resumed.iteration == 3
+    resumed.train()
+    assert (tmp_path / "full" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
+    np.testing.assert_equal(full.state()["groups"], resumed.state()["groups"])

@@ -195,8 +195,8 @@ class FourRoomsTasks(TaskDistribution):
     defaults = TaskDefaults(episode_length=100, macro_duration=25, num_subs=4, warmup=20, joint=30,
                             rollout_steps=2000, envs_per_group=20)
 
-    def sample(self, rng: np.random.Generator) -> int:
-        return int(GOALS[int(rng.integers(len(GOALS)))])
+    def task_set(self) -> list[int]:
+        return [int(g) for g in GOALS]
 
     def oracle_return(self, task: int | None = None) -> float:
         return oracle_return(task, self.defaults.episode_length)

@@ -113,8 +113,8 @@ class KeyDoorTasks(TaskDistribution):
     defaults = TaskDefaults(episode_length=100, macro_duration=10, num_subs=3, warmup=9, joint=1,
                             rollout_steps=2000, envs_per_group=20)
 
-    def sample(self, rng: np.random.Generator) -> int:
-        return int(rng.integers(2))
+    def task_set(self) -> list[int]:
+        return [0, 1]
 
     def oracle_return(self) -> float:
         return oracle_return(self.defaults.episode_length)

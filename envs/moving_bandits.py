@@ -186,8 +186,8 @@ class MovingBanditsTasks(TaskDistribution):
     defaults = TaskDefaults(episode_length=50, macro_duration=10, num_subs=2, warmup=9, joint=1,
                             rollout_steps=2000, envs_per_group=40)
 
-    def sample(self, rng: np.random.Generator) -> int:
-        return int(rng.integers(2))
+    def task_set(self) -> list[int]:
+        return [0, 1]
 
     def oracle_return(self) -> float:
         return oracle_return(self.defaults.episode_length)

@@ -15,16 +15,20 @@ import numpy as np
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
 from mlsh_core.rollout import collect_rollout
 from mlsh_core.tasks import Task, TaskDistribution
-from mlsh_core.views import sub_policy_views
+from mlsh_core.views import View, sub_policy_views
 
 
 class FixedChoice(Learner):
-    """A master that always chooses sub-policy 0 and learns nothing."""
+    """A master that always chooses sub-policy ``choice`` and learns nothing (flat baselines, probes)."""
 
-    spec = LearnerSpec("fixed-choice", ("master",), (gym.spaces.Discrete,), "always sub-policy 0 (flat baselines)")
+    spec = LearnerSpec("fixed-choice", ("master",), (gym.spaces.Discrete,), "always the same sub-policy")
+
+    @classmethod
+    def default_config(cls, role: str) -> dict[str, Any]:
+        return {"choice": 0}
 
     def act(self, obs, env_ids, training):
-        return np.zeros(obs.shape[0], dtype=np.int64), {}
+        return np.full(obs.shape[0], self.config["choice"], dtype=np.int64), {}
 
     def update(self, view):
         return {}
@@ -66,8 +70,6 @@ class FlatPolicy:
                                       env_ids=np.arange(self.envs) + g * self.envs, train_subs=True)
             views.append(sub_policy_views(rollout)[0])
             returns.append(float(np.mean(rollout.episode_returns)) if rollout.episode_returns else float("nan"))
-        from mlsh_core.views import View
-
         self.policy.update(View.concatenate(views))
         return returns
 

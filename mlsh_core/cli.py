@@ -43,11 +43,13 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs-per-group", type=int, help="E, envs in each group's vector env (default: the task's)")
     p.add_argument("--total-steps", type=int, help="stop after this many env steps in all (default: the task's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--random-choice-prob", type=float, default=0.1,
-                   help="probability a master choice is replaced by a random sub-policy (default 0.1, as the original)")
+    p.add_argument("--random-choice-prob", type=float, default=0.0,
+                   help="probability a master choice is replaced by a random sub-policy (default 0; the original used 0.1)")
     p.add_argument("--switch-mode", choices=("truncate", "across"), default="truncate",
                    help="sub-policy advantages: cut at a switch (truncate) or run across it as the original did")
     p.add_argument("--no-stagger", action="store_true", help="start every group's warmup together")
+    p.add_argument("--task-sampling", choices=("balanced", "independent"), default="balanced",
+                   help="balanced: deal tasks from a shuffled deck so groups starting together differ (default)")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE", help="master hyperparameter, repeatable")
     p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy hyperparameter, repeatable")
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (default 10)")
@@ -73,7 +75,7 @@ def cmd_train(argv: Sequence[str]) -> int:
                         macro_duration=args.macro_duration, warmup=args.warmup, joint=args.joint,
                         rollout_steps=args.rollout_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         total_steps=args.total_steps, seed=args.seed, random_choice_prob=args.random_choice_prob,
-                        switch_mode=args.switch_mode, stagger=not args.no_stagger,
+                        switch_mode=args.switch_mode, stagger=not args.no_stagger, task_sampling=args.task_sampling,
                         checkpoint_every=args.checkpoint_every,
                         master_opts=_key_values(args.master_opt, "--master-opt"),
                         sub_opts=_key_values(args.sub_opt, "--sub-opt"))

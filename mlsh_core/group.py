@@ -38,13 +38,14 @@ class Group:
     def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
                  steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
-                 new_tasks: bool = True) -> None:
+                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
         self.envs, self.macro_duration = envs, macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
         self.warmup, self.joint = warmup, joint
         self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam
         self.new_tasks = new_tasks
+        self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
         self.env = tasks.make_vec(envs)
         self.env_ids = np.arange(envs, dtype=np.int64) + index * envs
@@ -58,7 +59,9 @@ class Group:
         """Sample a task (or take the one given) and build a fresh master: new weights and optimizer state."""
         if self.task_count > 0:
             self.task_warmup = self.warmup
-        self.task = self.tasks.sample(self.rng) if task is None else task
+        if task is None:
+            task = self.next_task() if self.next_task is not None else self.tasks.sample(self.rng)
+        self.task = task
         self.master = self.make_master(self.index, int(self.rng.integers(2**31)))
         self.task_count += 1
         self.iteration_in_task = 0

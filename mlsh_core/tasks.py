@@ -39,9 +39,16 @@ class TaskDistribution(abc.ABC):
     def __init__(self, **env_kwargs: Any) -> None:
         self.env_kwargs = env_kwargs
 
-    @abc.abstractmethod
+    def task_set(self) -> list[Task] | None:
+        """The tasks, where the distribution is uniform over a finite set (enables balanced sampling)."""
+        return None
+
     def sample(self, rng: np.random.Generator) -> Task:
-        """Draw one task (plain data)."""
+        """Draw one task (plain data); by default uniformly from ``task_set()``."""
+        tasks = self.task_set()
+        if tasks is None:
+            raise NotImplementedError(f"{type(self).__name__} must implement sample() or task_set()")
+        return tasks[int(rng.integers(len(tasks)))]
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         import envs  # noqa: F401  (registers the built-in ids; plugins register their own)
@@ -63,6 +70,41 @@ class TaskDistribution(abc.ABC):
 
     def describe(self, task: Task) -> str:
         return str(task)
+
+
+SAMPLING_MODES = ("balanced", "independent")
+
+
+class TaskSampler:
+    """Draws the tasks of a run, for all groups.
+
+    ``"balanced"`` deals from a shuffled deck of ``task_set()`` (reshuffled when used up): the marginal
+    is still uniform, but groups that start together get different tasks, so the first φ updates
+    already mix tasks. Without it, Moving Bandits often starts with most groups on one goal and both
+    sub-policies learn that goal (the collapse users of the original code reported). ``"independent"``
+    (or a distribution without a finite task set) draws i.i.d. with ``distribution.sample``.
+    """
+
+    def __init__(self, distribution: TaskDistribution, rng: np.random.Generator, mode: str = "balanced") -> None:
+        if mode not in SAMPLING_MODES:
+            raise ValueError(f"task sampling must be one of {', '.join(SAMPLING_MODES)}, got {mode!r}")
+        self.distribution, self.rng = distribution, rng
+        self.tasks = distribution.task_set() if mode == "balanced" else None
+        self.deck: list[int] = []
+
+    def __call__(self) -> Task:
+        if self.tasks is None:
+            return self.distribution.sample(self.rng)
+        if not self.deck:
+            self.deck = self.rng.permutation(len(self.tasks)).tolist()
+        return self.tasks[self.deck.pop()]
+
+    def state(self) -> dict[str, Any]:
+        return {"rng": self.rng.bit_generator.state, "deck": list(self.deck)}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.deck = list(state["deck"])
 
 
 def check_same_spaces(distribution: TaskDistribution, rng: np.random.Generator, samples: int = 8) -> None:

@@ -20,7 +20,7 @@ from mlsh_core import checkpoint, registry, schedule
 from mlsh_core.group import Group, GroupResult
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
-from mlsh_core.tasks import TaskDistribution, check_same_spaces
+from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
 from mlsh_core.views import SWITCH_MODES, View
 
 CHECKPOINT_NAME = "checkpoint.mlsh"
@@ -40,9 +40,12 @@ class RunConfig:
     envs_per_group: int | None = None
     total_steps: int | None = None
     seed: int = 0
-    random_choice_prob: float = 0.1  # the original replaced 10% of master choices
+    # The original replaced 10% of master choices at random; on Moving Bandits that trains the unchosen
+    # sub-policy on the other task's goal and measured here it led to collapse (see docs/results.md).
+    random_choice_prob: float = 0.0
     switch_mode: str = "truncate"
     stagger: bool = True
+    task_sampling: str = "balanced"
     gamma: float = 0.99  # used by the core only for advantages across switches
     lam: float = 0.98
     checkpoint_every: int = 10
@@ -71,6 +74,8 @@ class RunConfig:
             raise ValueError(f"random_choice_prob must be in [0, 1], got {cfg.random_choice_prob}")
         if cfg.switch_mode not in SWITCH_MODES:
             raise ValueError(f"switch_mode must be one of {', '.join(SWITCH_MODES)}, got {cfg.switch_mode!r}")
+        if cfg.task_sampling not in SAMPLING_MODES:
+            raise ValueError(f"task_sampling must be one of {', '.join(SAMPLING_MODES)}, got {cfg.task_sampling!r}")
         return cfg
 
     def to_json(self) -> dict[str, Any]:
@@ -103,7 +108,8 @@ class MetaTrainer:
         check_same_spaces(self.tasks, np.random.default_rng(cfg.seed))
         # one seed sequence for the whole run: groups and sub-policies get independent streams
         root = np.random.SeedSequence(cfg.seed)
-        group_seeds, sub_seeds = root.spawn(2)
+        group_seeds, sub_seeds, task_seed = root.spawn(3)
+        self.task_sampler = TaskSampler(self.tasks, np.random.default_rng(task_seed), cfg.task_sampling)
         self.subs = [self.make_sub(k, int(s.generate_state(1)[0] % 2**31))
                      for k, s in enumerate(sub_seeds.spawn(cfg.num_subs))]
         offsets = schedule.stagger_offsets(cfg.groups, cfg.warmup, cfg.joint, cfg.stagger)
@@ -112,7 +118,7 @@ class MetaTrainer:
                   macro_duration=cfg.macro_duration, warmup=cfg.warmup, joint=cfg.joint,
                   first_warmup=cfg.warmup + offsets[g], random_choice_prob=cfg.random_choice_prob,
                   switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
-                  seed=int(s.generate_state(1)[0] % 2**31))
+                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler)
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0
@@ -159,10 +165,12 @@ class MetaTrainer:
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
         return {"config": self.cfg.to_json(), "iteration": self.iteration, "env_steps": self.env_steps,
-                "subs": [s.state() for s in self.subs], "groups": [g.state() for g in self.groups]}
+                "task_sampler": self.task_sampler.state(), "subs": [s.state() for s in self.subs],
+                "groups": [g.state() for g in self.groups]}
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.iteration, self.env_steps = int(state["iteration"]), int(state["env_steps"])
+        self.task_sampler.load_state(state["task_sampler"])
         for sub, s in zip(self.subs, state["subs"]):
             sub.load_state(s)
         for group, s in zip(self.groups, state["groups"]):

@@ -78,3 +78,22 @@ def test_group_state_round_trip_continues_identically():
     assert (ra.task, ra.phase, ra.iteration_in_task, ra.task_count) == (rb.task, rb.phase, rb.iteration_in_task,
                                                                         rb.task_count)
     assert a.rng.integers(1 << 30) == b.rng.integers(1 << 30)
+
+
+def test_balanced_task_sampling_deals_every_task_before_repeating():
+    from mlsh_core.tasks import TaskSampler
+    from envs.four_rooms import FourRoomsTasks
+    from envs.moving_bandits import MovingBanditsTasks
+
+    s = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0))
+    draws = [s() for _ in range(10)]
+    assert all(sorted(draws[i:i + 2]) == [0, 1] for i in range(0, 10, 2))
+    s = TaskSampler(FourRoomsTasks(), np.random.default_rng(0))
+    assert len({s() for _ in range(103)}) == 103
+    indep = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0), "independent")
+    assert set(indep() for _ in range(50)) == {0, 1}
+    restored = TaskSampler(MovingBanditsTasks(), np.random.default_rng(5))
+    s = TaskSampler(MovingBanditsTasks(), np.random.default_rng(1))
+    s()
+    restored.load_state(s.state())
+    assert [restored() for _ in range(7)] == [s() for _ in range(7)]

@@ -8,10 +8,18 @@ Acting runs on a numpy mirror of the weights (refreshed after every update and l
 calls ``act`` on a few rows every env step, where numpy is ~5x cheaper than a torch call. Training
 recomputes log-probabilities and values of the stored actions with the current parameters, because
 the core may have replaced the master's choice by a random one: the learner trains on what ran.
+
+A master update is ~30 minibatch steps on ~64 rows, where torch's per-call Python costs more than the
+arithmetic. So the update calls the networks functionally on their parameters (``mlp_forward``),
+keeps (n, 1) columns (no squeeze views in the graph), leaves the diagnostic entropy out of the graph
+when it is not in the loss, and clips and steps Adam with the ops that ``clip_grad_norm_`` and
+``Adam.step`` run (``clip_grad_norm``, ``adam_step_fn``): the same numbers, bit for bit, ~30% less
+time per step (tests/test_ppo_torch.py compares it with the plain formulation).
 """
 from __future__ import annotations
 
 import copy
+import math
 from typing import Any, Mapping
 
 import gymnasium as gym
@@ -19,12 +27,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from backends.torch import (RunningMeanStd, categorical_log_prob_entropy, categorical_sample_numpy,
-                            configure_threads, derive_seeds, diag_gaussian_log_prob_entropy,
+from backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_prob_entropy, categorical_sample_numpy,
+                            clip_grad_norm, configure_threads, derive_seeds, diag_gaussian_log_prob_entropy,
                             diag_gaussian_sample_numpy, generator_state_from_numpy, generator_state_to_numpy,
-                            make_generator, mlp, mlp_numpy_layers, module_to_numpy, numpy_mlp_forward,
-                            numpy_to_module, optimizer_state_from_numpy, optimizer_state_to_numpy,
-                            stack_mlps_numpy, to_numpy, to_tensor)
+                            make_generator, mlp, mlp_forward, mlp_layers, mlp_numpy_layers, module_to_numpy,
+                            numpy_mlp_forward, numpy_to_module, optimizer_state_from_numpy,
+                            optimizer_state_to_numpy, stack_mlps_numpy, to_numpy, to_tensor)
 from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
 from mlsh_core.views import View, gae
 
@@ -105,6 +113,8 @@ class PPOTorch(Learner):
         hidden = [int(h) for h in cfg["hidden_sizes"]]
         self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=0.01, generator=init)
         self.value = mlp([self._obs_dim, *hidden, 1], out_gain=1.0, generator=init)
+        # the update calls the networks functionally on these live parameters (no nn.Module call overhead)
+        self._policy_layers, self._value_layers = mlp_layers(self.policy), mlp_layers(self.value)
         self._params = [*self.policy.parameters(), *self.value.parameters()]
         self.log_std: nn.Parameter | None = None
         if not self._discrete:
@@ -142,10 +152,16 @@ class PPOTorch(Learner):
         self._np_stacked = stack_mlps_numpy(self._np_policy, self._np_value)
         self._np_std = None if self.log_std is None else np.exp(to_numpy(self.log_std)).astype(np.float32)
 
-    def _log_prob_entropy(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _log_prob_entropy(self, obs: torch.Tensor, actions: torch.Tensor, entropy_grad: bool = True,
+                          keepdim: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        head = mlp_forward(self._policy_layers, obs)
         if self._discrete:
-            return categorical_log_prob_entropy(self.policy(obs), actions)
-        return diag_gaussian_log_prob_entropy(self.policy(obs), self.log_std, actions)
+            return categorical_log_prob_entropy(head, actions, entropy_grad, keepdim)
+        return diag_gaussian_log_prob_entropy(head, self.log_std, actions, entropy_grad, keepdim)
+
+    def _values(self, obs: torch.Tensor, keepdim: bool = False) -> torch.Tensor:
+        values = mlp_forward(self._value_layers, obs)  # (n, 1)
+        return values if keepdim else values.squeeze(-1)
 
     # ------------------------------------------------------------------------------------------ act
 
@@ -194,8 +210,8 @@ class PPOTorch(Learner):
         obs = to_tensor(self.normalize(view.obs))
         with torch.no_grad():
             old_log_prob, _ = self._log_prob_entropy(obs, actions)
-            old_values = self.value(obs).squeeze(-1)
-            next_values = self.value(to_tensor(self.normalize(view.next_obs))).squeeze(-1)
+            old_values = self._values(obs)
+            next_values = self._values(to_tensor(self.normalize(view.next_obs)))
         values = to_numpy(old_values)
         if given:
             advantages = np.asarray(view.extras["advantages"], dtype=np.float32).reshape(n)
@@ -211,24 +227,33 @@ class PPOTorch(Learner):
 
         clip, ent_coef, vf_coef = float(cfg["clip_coef"]), float(cfg["ent_coef"]), float(cfg["vf_coef"])
         max_grad_norm = float(cfg["max_grad_norm"])
+        minibatch_adv_norm, clip_vloss = cfg["adv_norm"] == "minibatch", bool(cfg["clip_vloss"])
         per_row = torch.stack([old_log_prob, old_values, adv_t, ret_t], dim=1)
-        bounds = np.linspace(0, n, self._num_minibatches(n) + 1).round().astype(int)
-        losses, ratios, log_ratios = [], [], []
+        bounds = np.linspace(0, n, self._num_minibatches(n) + 1).round().astype(int).tolist()
+        params, optimizer_step = self._params, adam_step_fn(self.optimizer)
+        # Diagnostics stay detached tensors until the end (one conversion for all steps, not three per step).
+        losses: list[torch.Tensor] = []
+        ratios: list[torch.Tensor] = []
+        log_ratios: list[torch.Tensor] = []
         for _ in range(int(cfg["epochs"])):
             # One gather per epoch; the minibatches are then contiguous slices (cheaper than indexing each).
             permutation = torch.randperm(n, generator=self._shuffle)
             epoch_obs, epoch_actions, epoch_rows = obs[permutation], actions[permutation], per_row[permutation]
             for start, stop in zip(bounds[:-1], bounds[1:]):
-                mb_old_log_prob, mb_old_values, mb_adv, mb_returns = epoch_rows[start:stop].unbind(1)
-                if cfg["adv_norm"] == "minibatch":
+                # (mb, 1) columns throughout the step: no squeeze views in the graph
+                mb_old_log_prob, mb_old_values, mb_adv, mb_returns = epoch_rows[start:stop].split(1, dim=1)
+                if minibatch_adv_norm:
                     mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std(correction=0) + 1e-8)
-                log_prob, entropy = self._log_prob_entropy(epoch_obs[start:stop], epoch_actions[start:stop])
+                mb_obs = epoch_obs[start:stop]
+                log_prob, entropy = self._log_prob_entropy(mb_obs, epoch_actions[start:stop], bool(ent_coef),
+                                                           keepdim=True)
                 log_ratio = log_prob - mb_old_log_prob
                 ratio = log_ratio.exp()
-                policy_loss = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - clip, 1 + clip)).mean()
+                neg_adv = -mb_adv
+                policy_loss = torch.max(neg_adv * ratio, neg_adv * ratio.clamp(1 - clip, 1 + clip)).mean()
 
-                new_values = self.value(epoch_obs[start:stop]).squeeze(-1)
-                if cfg["clip_vloss"]:
+                new_values = self._values(mb_obs, keepdim=True)
+                if clip_vloss:
                     clipped = mb_old_values + (new_values - mb_old_values).clamp(-clip, clip)
                     value_loss = 0.5 * torch.max((new_values - mb_returns).square(),
                                                  (clipped - mb_returns).square()).mean()
@@ -236,27 +261,27 @@ class PPOTorch(Learner):
                     value_loss = 0.5 * (new_values - mb_returns).square().mean()
                 entropy = entropy.mean()
                 loss = policy_loss + vf_coef * value_loss
-                if ent_coef:  # with the default 0 the entropy stays out of the backward pass (~10% of a step)
+                if ent_coef:  # with the default 0 the entropy stays out of the graph (~10% of a step)
                     loss = loss - ent_coef * entropy
-                if not torch.isfinite(loss):
+                if not math.isfinite(loss.item()):
                     raise FloatingPointError(
                         f"ppo-torch ({self.context.role} {self.context.index}) loss became {loss.item()} "
                         f"(policy {policy_loss.item()}, value {value_loss.item()}); the update stopped at this "
                         f"minibatch (earlier steps were applied); try a lower lr (now {cfg['lr']}) or check the "
                         f"rewards' scale")
 
-                for p in self._params:  # cheaper than optimizer.zero_grad on ~1 ms steps
+                for p in params:  # cheaper than optimizer.zero_grad on ~1 ms steps
                     p.grad = None
                 loss.backward()
-                if max_grad_norm > 0:
-                    nn.utils.clip_grad_norm_(self._params, max_grad_norm, foreach=True)
-                self.optimizer.step()
-                losses.append(torch.stack([policy_loss, value_loss, entropy]).detach())
+                if max_grad_norm > 0:  # clip_grad_norm_(params, max_grad_norm, foreach=True), the same ops
+                    clip_grad_norm([p.grad for p in params if p.grad is not None], max_grad_norm)
+                optimizer_step()  # optimizer.step(), the same fused Adam kernel
+                losses += (policy_loss.detach(), value_loss.detach(), entropy.detach())
                 ratios.append(ratio.detach())
                 log_ratios.append(log_ratio.detach())
         self._refresh_numpy_mirror()
 
-        policy_loss, value_loss, entropy = torch.stack(losses).mean(0).tolist()
+        policy_loss, value_loss, entropy = torch.stack(losses).view(-1, 3).mean(0).tolist()
         ratio, log_ratio = torch.cat(ratios), torch.cat(log_ratios)
         approx_kl = ((ratio - 1) - log_ratio).mean().item()  # the low-variance k3 estimator, over all rows
         clip_fraction = ((ratio - 1).abs() > clip).float().mean().item()

@@ -45,13 +45,14 @@ class Rollout:
         return int(self.rewards.size)
 
 
-def _assign(store: dict[str, np.ndarray], extras: dict[str, np.ndarray], t: int, mask: np.ndarray,
+def _assign(store: dict[str, np.ndarray], extras: dict[str, np.ndarray], t: int, rows: np.ndarray,
             shape: tuple[int, int]) -> None:
+    """Write per-row ``extras`` into the (T, E, ...) ``store`` at step ``t``, rows ``rows`` (mask or indices)."""
     for key, value in extras.items():
         value = np.asarray(value)
         if key not in store:
             store[key] = np.zeros(shape + value.shape[1:], dtype=value.dtype)
-        store[key][t, mask] = value
+        store[key][t, rows] = value
 
 
 def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[Learner], *, task,
@@ -94,6 +95,8 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
     episode_lengths: list[int] = []
     actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
 
+    act_rows_shape = (-1,) + act_space.shape
+    groups: list[tuple[int, np.ndarray]] = []  # (k, rows where sub k acts): changes only when the master acts
     for t in range(T):
         need = macro_pos == 0
         if need.any():
@@ -104,28 +107,33 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
             choice[need] = picked
             random_buf[t, need] = swap
             _assign(master_extras, extras, t, need, (T, E))
-        for k in range(K):
-            mask = choice == k
-            if mask.any():
-                a, extras = subs[k].act(obs[mask], env_ids[mask], train_subs)
-                actions[mask] = np.asarray(a).reshape((-1,) + act_space.shape)
-                _assign(sub_extras, extras, t, mask, (T, E))
+            groups = [(k, rows) for k in range(K) if (rows := np.flatnonzero(choice == k)).size]
+        for k, rows in groups:
+            a, extras = subs[k].act(obs[rows], env_ids[rows], train_subs)
+            actions[rows] = np.asarray(a).reshape(act_rows_shape)
+            _assign(sub_extras, extras, t, rows, (T, E))
         obs_buf[t], act_buf[t], choice_buf[t], start_buf[t] = obs, actions, choice, need
         obs, reward, terminated, truncated, info = env.step(actions)
         done = terminated | truncated
-        successor = obs.copy()
-        if done.any():
-            successor[done] = np.stack(info["final_obs"][done])
-        next_obs_buf[t], rew_buf[t], term_buf[t], trunc_buf[t] = successor, reward, terminated, truncated
+        # the successor is the new observation except where an episode ended (there: its final one)
+        next_obs_buf[t], rew_buf[t], term_buf[t], trunc_buf[t] = obs, reward, terminated, truncated
         ep_return += reward
         ep_len += 1
-        for e in np.flatnonzero(done):
-            episode_returns.append(float(ep_return[e]))
-            episode_lengths.append(int(ep_len[e]))
-        ep_return[done], ep_len[done] = 0.0, 0
         macro_pos += 1
-        macro_pos[done | (macro_pos >= N)] = 0
+        final = None
+        if done.any():
+            final = np.stack(info["final_obs"][done])
+            next_obs_buf[t, done] = final
+            for e in np.flatnonzero(done):
+                episode_returns.append(float(ep_return[e]))
+                episode_lengths.append(int(ep_len[e]))
+            ep_return[done], ep_len[done] = 0.0, 0
+            macro_pos[done] = 0
+        macro_pos[macro_pos >= N] = 0
         if boot is not None:
+            successor = obs.copy()  # in the env's dtype, as the sub-policies act on it
+            if final is not None:
+                successor[done] = final
             cut = truncated & ~terminated if t < T - 1 else ~terminated
             _bootstrap(boot, subs, choice, successor, env_ids, cut, t)
 

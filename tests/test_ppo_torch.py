@@ -1,6 +1,7 @@
 """PPOTorch: protocol conformance, numpy/torch parity, determinism, state round trips, learning sanity."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import time
@@ -317,6 +318,122 @@ def test_non_finite_inputs_and_losses_raise() -> None:
     huge = make_view(view.obs, view.actions, np.full(len(view), 1e30, np.float32))
     with pytest.raises(FloatingPointError, match="loss"):
         learner.update(huge)
+
+
+# ---------------------------------------------------------------------------------------------- the fast update path
+# The update calls the networks functionally, clips with the foreach ops directly and calls the fused
+# Adam kernel itself; each must compute exactly what the plain PyTorch formulation computes.
+
+def _two_mlps(seed: int = 0):
+    gen = bt.make_generator(seed)
+    return bt.mlp([6, 32, 32, 3], out_gain=0.01, generator=gen), bt.mlp([6, 32, 32, 1], generator=gen)
+
+
+def test_functional_mlp_forward_matches_the_module_bit_for_bit() -> None:
+    policy, value = _two_mlps()
+    x = torch.as_tensor(np.random.default_rng(0).normal(size=(37, 6)).astype(np.float32))
+    params, grads = [*policy.parameters(), *value.parameters()], []
+    for forward in (lambda m: m(x), lambda m: bt.mlp_forward(bt.mlp_layers(m), x)):
+        for p in params:
+            p.grad = None
+        out_p, out_v = forward(policy), forward(value)
+        (out_p.square().sum() + out_v.sum()).backward()
+        grads.append((out_p.detach(), out_v.detach(), [p.grad.clone() for p in params]))
+    (pa, va, ga), (pb, vb, gb) = grads
+    assert torch.equal(pa, pb) and torch.equal(va, vb)
+    assert all(torch.equal(a, b) for a, b in zip(ga, gb))
+
+
+@pytest.mark.parametrize("max_norm", [1e-3, 1e6])  # clipped, and left alone
+def test_clip_grad_norm_matches_torch_bit_for_bit(max_norm: float) -> None:
+    rng = np.random.default_rng(0)
+    shapes = [(64, 6), (64,), (64, 64), (64,), (3, 64), (3,)]
+    grads = [torch.as_tensor(rng.normal(size=s).astype(np.float32)) for s in shapes]
+    params = [torch.nn.Parameter(torch.zeros(s)) for s in shapes]
+    for p, g in zip(params, grads):
+        p.grad = g.clone()
+    expected_norm = torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
+    ours = [g.clone() for g in grads]
+    norm = bt.clip_grad_norm(ours, max_norm)
+    assert torch.equal(norm, expected_norm)
+    assert all(torch.equal(a, p.grad) for a, p in zip(ours, params))
+
+
+def test_adam_step_fn_matches_optimizer_step_and_its_state() -> None:
+    rng = np.random.default_rng(0)
+    shapes = [(8, 6), (8,), (2, 8), (2,)]
+    init = [rng.normal(size=s).astype(np.float32) for s in shapes]
+
+    def make_opt():
+        params = [torch.nn.Parameter(torch.as_tensor(a.copy())) for a in init]
+        return params, torch.optim.Adam(params, lr=0.01, eps=1e-5, fused=True)
+
+    (pa, oa), (pb, ob) = make_opt(), make_opt()
+    step_b = bt.adam_step_fn(ob)  # its first call creates the state through optimizer.step()
+    for i in range(6):
+        if i == 3:  # a resume: fresh optimizer from the state, a fresh step function
+            state = copy.deepcopy(ob.state_dict())
+            pb = [torch.nn.Parameter(p.detach().clone()) for p in pb]
+            ob = torch.optim.Adam(pb, lr=0.01, eps=1e-5, fused=True)
+            ob.load_state_dict(state)
+            step_b = bt.adam_step_fn(ob)
+        grads = [rng.normal(size=s).astype(np.float32) for s in shapes]
+        for p, q, g in zip(pa, pb, grads):
+            p.grad, q.grad = torch.as_tensor(g.copy()), torch.as_tensor(g.copy())
+        oa.step()
+        step_b()
+        assert all(torch.equal(p, q) for p, q in zip(pa, pb)), f"step {i}"
+    sa, sb = oa.state_dict()["state"], ob.state_dict()["state"]
+    assert sa.keys() == sb.keys()
+    for i in sa:
+        assert all(torch.equal(sa[i][k], sb[i][k]) for k in ("step", "exp_avg", "exp_avg_sq"))
+    # anything unusual goes through optimizer.step()
+    other = torch.optim.Adam([torch.nn.Parameter(torch.zeros(2))], lr=0.01)  # not fused
+    assert bt.adam_step_fn(other) == other.step
+
+
+def test_keepdim_and_detached_entropy_give_the_same_numbers() -> None:
+    rng = np.random.default_rng(0)
+    logits = torch.as_tensor(rng.normal(size=(9, 4)).astype(np.float32), dtype=torch.float32).requires_grad_()
+    actions = torch.as_tensor(rng.integers(0, 4, 9))
+    lp, ent = bt.categorical_log_prob_entropy(logits, actions)
+    lp_k, ent_k = bt.categorical_log_prob_entropy(logits, actions, entropy_grad=False, keepdim=True)
+    assert lp_k.shape == ent_k.shape == (9, 1) and not ent_k.requires_grad and lp_k.requires_grad
+    assert torch.equal(lp_k[:, 0], lp) and torch.equal(ent_k[:, 0], ent)
+    mean = logits[:, :2]
+    log_std = torch.nn.Parameter(torch.tensor([0.1, -0.3]))
+    acts = torch.as_tensor(rng.normal(size=(9, 2)).astype(np.float32))
+    lp, ent = bt.diag_gaussian_log_prob_entropy(mean, log_std, acts)
+    lp_k, ent_k = bt.diag_gaussian_log_prob_entropy(mean, log_std, acts, entropy_grad=False, keepdim=True)
+    assert lp_k.shape == ent_k.shape == (9, 1) and not ent_k.requires_grad
+    assert torch.equal(lp_k[:, 0], lp) and torch.equal(ent_k[:, 0], ent)
+
+
+@pytest.mark.parametrize("action_space,config", [
+    (gym.spaces.Discrete(5), {}),
+    (gym.spaces.Discrete(3), {"clip_vloss": False, "ent_coef": 0.01, "adv_norm": "minibatch", "max_grad_norm": 0.0}),
+    (gym.spaces.Box(-1, 1, (2,)), {"ent_coef": 0.01}),
+    (gym.spaces.Box(-1, 1, (2,)), {"minibatch_size": 16}),
+])
+def test_update_equals_the_plain_torch_formulation(monkeypatch, action_space: gym.Space, config: dict) -> None:
+    """The same update with nn.Module calls, nn.utils.clip_grad_norm_ and optimizer.step(): bit for bit."""
+    fast, plain = make("sub", action_space, config=config, seed=3), make("sub", action_space, config=config, seed=3)
+    view = random_view(fast, 150)
+    random_view(plain, 150)
+    stats = [fast.update(view) for _ in range(2)]
+    modules = {id(plain.policy[0].weight): plain.policy, id(plain.value[0].weight): plain.value}
+    with monkeypatch.context() as m:
+        m.setattr(ppo_module, "mlp_forward", lambda layers, x: modules[id(layers[0][0])](x))
+        m.setattr(ppo_module, "clip_grad_norm",
+                  lambda grads, max_norm: torch.nn.utils.clip_grad_norm_(plain._params, max_norm, foreach=True))
+        m.setattr(ppo_module, "adam_step_fn", lambda optimizer: optimizer.step)
+        reference = [plain.update(view) for _ in range(2)]
+    assert stats == reference
+    assert_same_arrays(fast.parameters(), plain.parameters())
+    sa, sb = fast.state()["optimizer"]["state"], plain.state()["optimizer"]["state"]
+    for i in sa:
+        for k in sa[i]:
+            np.testing.assert_array_equal(sa[i][k], sb[i][k])
 
 
 # ---------------------------------------------------------------------------------------------- learning sanity

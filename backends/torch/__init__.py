@@ -11,17 +11,20 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
+from torch.optim import optimizer as _optimizer_module
 
 __all__ = [
-    "RunningMeanStd", "categorical_log_prob_entropy", "categorical_sample_numpy", "configure_threads",
-    "derive_seeds", "diag_gaussian_log_prob_entropy", "diag_gaussian_sample_numpy", "generator_state_from_numpy",
-    "generator_state_to_numpy", "make_generator", "mlp", "mlp_numpy_layers", "module_to_numpy",
-    "numpy_mlp_forward", "numpy_to_module", "optimizer_state_from_numpy", "optimizer_state_to_numpy",
-    "stack_mlps_numpy", "to_numpy", "to_tensor",
+    "RunningMeanStd", "adam_step_fn", "categorical_log_prob_entropy", "categorical_sample_numpy",
+    "clip_grad_norm", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
+    "diag_gaussian_sample_numpy", "generator_state_from_numpy", "generator_state_to_numpy", "make_generator", "mlp",
+    "mlp_forward", "mlp_layers", "mlp_numpy_layers", "module_to_numpy", "numpy_mlp_forward", "numpy_to_module",
+    "optimizer_state_from_numpy", "optimizer_state_to_numpy", "stack_mlps_numpy", "to_numpy", "to_tensor",
 ]
 
 NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear
+TorchLayers = list[tuple[nn.Parameter, nn.Parameter]]  # (weight (out, in), bias (out,)) of each Linear, live
 
 
 # ---------------------------------------------------------------------------------------------- threads
@@ -96,6 +99,25 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh, out_gain: f
     return nn.Sequential(*layers)
 
 
+def mlp_layers(module: nn.Sequential) -> TorchLayers:
+    """The live (weight, bias) parameters of an ``mlp``'s Linear layers, for ``mlp_forward``."""
+    return [(m.weight, m.bias) for m in module if isinstance(m, nn.Linear)]
+
+
+def mlp_forward(layers: TorchLayers, x: torch.Tensor,
+                activation: Callable[[torch.Tensor], torch.Tensor] = torch.tanh) -> torch.Tensor:
+    """The forward of an ``mlp`` from ``mlp_layers``: the same ops as calling the module, bit for bit.
+
+    Calling an ``nn.Sequential`` costs ~4 µs of Python per module (hooks, ``_call_impl``) on top of the
+    ops, ~45 µs for a policy and a value net, in a minibatch step of ~0.7 ms: worth skipping in a training loop.
+    ``activation`` must match the module's (tanh, the ``mlp`` default).
+    """
+    *hidden, (w_out, b_out) = layers
+    for w, b in hidden:
+        x = activation(F.linear(x, w, b))
+    return F.linear(x, w_out, b_out)
+
+
 def mlp_numpy_layers(module: nn.Sequential) -> NumpyLayers:
     """The Linear layers of an ``mlp`` as float32 (W.T, b) pairs, laid out for ``x @ W + b``."""
     return [(np.ascontiguousarray(to_numpy(m.weight).T, dtype=np.float32), to_numpy(m.bias).astype(np.float32))
@@ -139,11 +161,21 @@ def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
 
 # ---------------------------------------------------------------------------------------------- distributions
 
-def categorical_log_prob_entropy(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """log π(a) and the entropy of a categorical from its logits, from one log-softmax."""
+def categorical_log_prob_entropy(logits: torch.Tensor, actions: torch.Tensor, entropy_grad: bool = True,
+                                 keepdim: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """log π(a) and the entropy of a categorical from its logits, from one log-softmax.
+
+    ``entropy_grad=False``: the entropy is computed from detached values (a diagnostic only: the same
+    numbers, without autograd nodes that the backward pass would never use). ``keepdim``: both come
+    back with a trailing dimension of 1 (shape (n, 1) for (n, K) logits), which spares a view per call.
+    """
     log_p = torch.log_softmax(logits, dim=-1)
-    log_prob = log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
-    entropy = -(log_p.exp() * log_p).sum(-1)
+    log_prob = log_p.gather(-1, actions.unsqueeze(-1))
+    if not entropy_grad:
+        log_p = log_p.detach()
+    entropy = -(log_p.exp() * log_p).sum(-1, keepdim=True)
+    if not keepdim:
+        log_prob, entropy = log_prob.squeeze(-1), entropy.squeeze(-1)
     return log_prob, entropy
 
 
@@ -157,18 +189,87 @@ def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
-def diag_gaussian_log_prob_entropy(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor
+def diag_gaussian_log_prob_entropy(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
+                                   entropy_grad: bool = True, keepdim: bool = False
                                    ) -> tuple[torch.Tensor, torch.Tensor]:
-    """log π(a) and the entropy of a diagonal Gaussian (summed over the action dimensions)."""
+    """log π(a) and the entropy of a diagonal Gaussian (summed over the action dimensions).
+
+    ``entropy_grad`` and ``keepdim`` as for ``categorical_log_prob_entropy``.
+    """
     z = (actions - mean) * torch.exp(-log_std)
-    log_prob = (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1)
-    entropy = (0.5 + _HALF_LOG_2PI + log_std).sum(-1).expand(mean.shape[:-1])
-    return log_prob, entropy
+    log_prob = (-0.5 * z.square() - log_std - _HALF_LOG_2PI).sum(-1, keepdim=keepdim)
+    entropy = (0.5 + _HALF_LOG_2PI + (log_std if entropy_grad else log_std.detach())).sum(-1, keepdim=keepdim)
+    return log_prob, entropy.expand(log_prob.shape)
 
 
 def diag_gaussian_sample_numpy(mean: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """mean + std * ε with ε ~ N(0, I) from ``rng``, float32, unclipped."""
     return (mean + std * rng.standard_normal(mean.shape, dtype=np.float32)).astype(np.float32, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------- optimisation
+
+def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
+    """Scale ``grads`` in place to a joint 2-norm of at most ``max_norm``; returns the norm before.
+
+    The ops of ``torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)`` for gradients of one
+    device and dtype (the same result, bit for bit), without its ~25 µs of Python per call (grouping by
+    device, ``no_grad`` wrappers). ``grads`` must be the non-None gradients, in parameter order.
+    """
+    if not grads:
+        return torch.tensor(0.0)
+    total = torch.linalg.vector_norm(torch.stack(torch._foreach_norm(grads, 2.0)), 2.0)
+    coef = (total + 1e-6).reciprocal() * float(max_norm)  # what ``max_norm / tensor`` runs (Tensor.__rdiv__)
+    torch._foreach_mul_(grads, torch.clamp(coef, max=1.0))
+    return total
+
+
+def adam_step_fn(optimizer: torch.optim.Optimizer) -> Callable[[], None]:
+    """A function doing ``optimizer.step()`` for a CPU ``Adam(fused=True)``, with less Python per call.
+
+    It makes the two calls that ``Adam.step`` makes for such an optimizer (``_foreach_add_`` on the
+    step counts, then the fused kernel) on the optimizer's own state tensors: the same update, the
+    same state (``state_dict``, checkpoints and resumes see no difference), ~40 µs less per step.
+    Anything else (several parameter groups, amsgrad, hooks, a missing gradient, state not created
+    yet) goes through ``optimizer.step()``. Build it again after ``load_state_dict`` (it keeps the
+    state tensors it found).
+    """
+    groups = optimizer.param_groups
+    group = groups[0]
+    params = list(group["params"])
+    fast = (type(optimizer) is torch.optim.Adam and len(groups) == 1 and group["fused"] and not group["amsgrad"]
+            and not group["maximize"] and not group["capturable"] and not group["differentiable"]
+            and not group["decoupled_weight_decay"] and not isinstance(group["lr"], torch.Tensor)
+            and getattr(optimizer, "grad_scale", None) is None and getattr(optimizer, "found_inf", None) is None
+            and not optimizer._optimizer_step_pre_hooks and not optimizer._optimizer_step_post_hooks
+            and not _optimizer_module._global_optimizer_pre_hooks
+            and not _optimizer_module._global_optimizer_post_hooks
+            and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in params))
+    if not fast:
+        return optimizer.step
+    state_lists: list[list[torch.Tensor]] = []
+
+    def step() -> None:
+        if not state_lists:
+            state = optimizer.state
+            if not all("step" in state.get(p, {}) for p in params):
+                optimizer.step()  # creates the state (the first step of a fresh optimizer)
+                return
+            state_lists.extend([[state[p]["exp_avg"] for p in params], [state[p]["exp_avg_sq"] for p in params],
+                                [state[p]["step"] for p in params]])
+        grads = [p.grad for p in params]
+        if any(g is None for g in grads):
+            optimizer.step()
+            return
+        exp_avgs, exp_avg_sqs, steps = state_lists
+        beta1, beta2 = group["betas"]
+        with torch.no_grad():
+            torch._foreach_add_(steps, 1)
+            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
+                               beta1=float(beta1), beta2=float(beta2), weight_decay=group["weight_decay"],
+                               eps=group["eps"], maximize=False, grad_scale=None, found_inf=None)
+
+    return step
 
 
 # ---------------------------------------------------------------------------------------------- observation statistics

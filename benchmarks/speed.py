@@ -1,0 +1,290 @@
+"""How fast is mlsh here? Raw env, hierarchical rollout, the whole training loop, and SB3 PPO. Prints a table.
+
+For each task (paper settings, ``envs_per_group`` E envs per group), in one process, one after another:
+
+- raw: the task's vector env (E envs) stepped with pre-sampled random actions, a reset every rollout;
+- rollout: ``collect_rollout`` with a ppo-torch master and K ppo-torch sub-policies, no updates;
+- loop: ``MetaTrainer(RunConfig(task=...)).train()`` from scratch with the paper's defaults (G=8
+  groups), no output directory, stopped once the time is used and (not with --quick) W+U
+  meta-iterations are done; its time is split into rollouts, master updates, sub-policy updates,
+  views and the rest by timing those calls from here (the core is not changed). The first W
+  iterations are warmup in every group (no sub-policy updates), so a short run is faster than a
+  long one: the joint share printed says how much of it fed sub-policy updates;
+- SB3: Stable-Baselines3 PPO ``learn()`` on the same env with the same batch settings (E single envs in
+  a DummyVecEnv, n_steps = D / E, batch 64, 10 epochs, MlpPolicy [64, 64], CPU).
+
+torch runs on one thread for both (fair on a shared machine; the networks are tiny). Pin the process
+to one core for stable numbers::
+
+    taskset -c 1 python benchmarks/speed.py            # each measurement ~10 s (about 2 minutes)
+    python benchmarks/speed.py --quick                 # smoke check, well under a minute
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import io
+import os
+import sys
+import time
+import warnings
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout too
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+import mlsh_core.group as group_module  # noqa: E402
+from mlsh_core import registry  # noqa: E402
+from mlsh_core.learner import LearnerContext  # noqa: E402
+from mlsh_core.rollout import collect_rollout  # noqa: E402
+from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
+
+TASKS = ("moving_bandits", "four_rooms")
+LEARNER = "ppo-torch"
+RANDOM_CHOICE_PROB = RunConfig.random_choice_prob  # what the training loop uses
+
+
+@dataclasses.dataclass
+class Rate:
+    steps: int
+    seconds: float
+
+    @property
+    def per_second(self) -> float:
+        return self.steps / self.seconds
+
+
+def repeat_for(fn: Callable[[], int], seconds: float, min_calls: int = 2) -> Rate:
+    """Call ``fn`` (returns the env steps it ran) until ``seconds`` have passed and ``min_calls`` were made."""
+    fn()  # warm-up, not timed
+    steps, calls, start = 0, 0, time.perf_counter()
+    while True:
+        steps += fn()
+        calls += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds and calls >= min_calls:
+            return Rate(steps, elapsed)
+
+
+# ---------------------------------------------------------------------------------------------- raw and rollout
+
+def raw_rate(tasks, seconds: float) -> Rate:
+    d = tasks.defaults
+    E, T = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group)
+    env = tasks.make_vec(E)
+    env.action_space.seed(0)
+    actions = [env.action_space.sample() for _ in range(T)]
+    rng = np.random.default_rng(0)
+
+    def one() -> int:
+        env.reset(seed=int(rng.integers(2**31)), options={"task": tasks.sample(rng)})
+        for a in actions:
+            env.step(a)
+        return E * T
+
+    try:
+        return repeat_for(one, seconds)
+    finally:
+        env.close()
+
+
+def rollout_rate(tasks, seconds: float) -> Rate:
+    d = tasks.defaults
+    E, T, K, N = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group), d.num_subs, d.macro_duration
+    env = tasks.make_vec(E)
+    cls = registry.load_learner(LEARNER)
+    ctx = LearnerContext(role="master", index=0, num_envs=E, macro_duration=N, warmup=d.warmup, joint=d.joint,
+                         rollout_steps=d.rollout_steps)
+    master = cls(env.single_observation_space, gym.spaces.Discrete(K), ctx, {}, 0)
+    subs = [cls(env.single_observation_space, env.single_action_space, dataclasses.replace(ctx, role="sub", index=k),
+                {}, k + 1) for k in range(K)]
+    rng = np.random.default_rng(0)
+
+    def one() -> int:
+        r = collect_rollout(env, master, subs, task=tasks.sample(rng), steps=T, macro_duration=N, rng=rng,
+                            env_ids=np.arange(E), random_choice_prob=RANDOM_CHOICE_PROB, train_master=True,
+                            train_subs=True)
+        return r.steps
+
+    try:
+        return repeat_for(one, seconds)
+    finally:
+        env.close()
+
+
+# ---------------------------------------------------------------------------------------------- the training loop
+
+@contextlib.contextmanager
+def timed_loop_parts() -> Iterator[tuple[dict[str, float], dict[str, int]]]:
+    """Accumulate wall time of the loop's parts by wrapping the calls the core makes (restored after)."""
+    times: dict[str, float] = defaultdict(float)
+    calls: dict[str, int] = defaultdict(int)
+    cls = registry.load_learner(LEARNER)
+    saved = {"rollout": group_module.collect_rollout, "master_view": group_module.master_view,
+             "sub_policy_views": group_module.sub_policy_views, "update": cls.update}
+
+    def timed(key: str, fn: Callable) -> Callable:
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            start = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                times[key] += time.perf_counter() - start
+                calls[key] += 1
+        return wrapper
+
+    def update(self, view):
+        key = "master updates" if self.context.role == "master" else "sub updates"
+        return timed(key, saved["update"])(self, view)
+
+    group_module.collect_rollout = timed("rollouts", saved["rollout"])
+    group_module.master_view = timed("views", saved["master_view"])
+    group_module.sub_policy_views = timed("views", saved["sub_policy_views"])
+    cls.update = update
+    try:
+        yield times, calls
+    finally:
+        group_module.collect_rollout = saved["rollout"]
+        group_module.master_view = saved["master_view"]
+        group_module.sub_policy_views = saved["sub_policy_views"]
+        cls.update = saved["update"]
+
+
+class _Enough(Exception):
+    """Raised from ``on_iteration`` to end ``train()`` once the time budget is used."""
+
+
+@dataclasses.dataclass
+class LoopResult:
+    rate: Rate
+    iterations: int
+    joint_share: float  # fraction of group-iterations in the joint phase (those feed the sub updates)
+    split: dict[str, float]  # fraction of the loop's wall time per part
+    ms_per_update: dict[str, float]
+
+
+def loop_rate(task: str, seconds: float, min_iterations: int) -> LoopResult:
+    """``MetaTrainer(RunConfig(task=task)).train()`` from scratch, stopped after ``seconds`` (and at least
+    ``min_iterations`` meta-iterations) through its ``on_iteration`` hook."""
+    trainer = MetaTrainer(RunConfig(task=task, total_steps=10**12))
+    phases: list[str] = []
+    start = time.perf_counter()
+
+    def on_iteration(rows: list[dict[str, Any]]) -> None:
+        phases.extend(r["phase"] for r in rows)
+        if time.perf_counter() - start >= seconds and trainer.iteration >= min_iterations:
+            raise _Enough
+
+    with timed_loop_parts() as (times, calls), contextlib.redirect_stderr(io.StringIO()):  # no progress lines
+        start = time.perf_counter()
+        try:
+            trainer.train(on_iteration)
+        except _Enough:
+            pass
+        elapsed = time.perf_counter() - start
+    trainer.close()
+    parts = {k: times.get(k, 0.0) for k in ("rollouts", "master updates", "sub updates", "views")}
+    parts["other"] = elapsed - sum(parts.values())
+    per_call = {k: 1e3 * times[k] / calls[k] for k in ("master updates", "sub updates") if calls.get(k)}
+    return LoopResult(Rate(trainer.env_steps, elapsed), trainer.iteration, phases.count("joint") / len(phases),
+                      {k: v / elapsed for k, v in parts.items()}, per_call)
+
+
+# ---------------------------------------------------------------------------------------------- Stable-Baselines3
+
+def sb3_rate(tasks, seconds: float) -> Rate | str:
+    try:
+        from stable_baselines3 import PPO
+        from stable_baselines3.common.vec_env import DummyVecEnv
+    except ImportError:
+        return "not installed (pip install 'mlsh[bench]' or stable-baselines3)"
+    import envs  # noqa: F401  (registers the env ids)
+
+    d = tasks.defaults
+    E = d.envs_per_group
+    n_steps = d.rollout_steps // E
+
+    per_rollout = n_steps * E
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the truncated last minibatch (2000 is not a multiple of 64)
+        vec = DummyVecEnv([lambda: gym.make(tasks.env_id) for _ in range(E)])
+        ppo = PPO("MlpPolicy", vec, n_steps=n_steps, batch_size=64, n_epochs=10, device="cpu", seed=0, verbose=0,
+                  policy_kwargs={"net_arch": [64, 64]})
+
+        def more() -> int:  # two more rollouts and their updates, continuing the same run
+            before = ppo.num_timesteps
+            ppo.learn(total_timesteps=2 * per_rollout, reset_num_timesteps=False)
+            return ppo.num_timesteps - before
+
+        return repeat_for(more, seconds)
+
+
+# ---------------------------------------------------------------------------------------------- the table
+
+def fmt_rate(r: Rate | str) -> str:
+    return r if isinstance(r, str) else f"{r.per_second:>10,.0f}/s ({r.steps:,} steps, {r.seconds:.1f} s)"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="small budgets: a smoke check, under a minute")
+    parser.add_argument("--seconds", type=float, default=None, help="target seconds per measurement (default 10, "
+                                                                     "--quick 1.5)")
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--no-sb3", action="store_true", help="skip the Stable-Baselines3 baseline")
+    args = parser.parse_args(argv)
+    seconds = args.seconds if args.seconds is not None else (1.5 if args.quick else 10.0)
+    torch.set_num_threads(1)
+
+    affinity = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"mlsh speed benchmark: {'quick' if args.quick else 'full'} mode, ~{seconds:g} s per measurement; "
+          f"torch {torch.__version__} with 1 intra-op thread for ours and SB3 (torch.set_num_threads(1)); "
+          f"process may use {affinity} of {os.cpu_count()} cores")
+    rows = []
+    begin = time.perf_counter()
+    for name in args.tasks:
+        tasks = registry.load_task(name)()
+        d = tasks.defaults
+        print(f"\n== {name}: E={d.envs_per_group} envs per group, D={d.rollout_steps}, N={d.macro_duration}, "
+              f"K={d.num_subs}, W={d.warmup}, U={d.joint}, G={RunConfig.groups} groups", flush=True)
+        raw = raw_rate(tasks, seconds)
+        print(f"  raw vector env (random actions)       {fmt_rate(raw)}", flush=True)
+        roll = rollout_rate(tasks, seconds)
+        print(f"  hierarchical rollout (no updates)     {fmt_rate(roll)}   "
+              f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= 0.5)", flush=True)
+        loop = loop_rate(name, seconds, min_iterations=2 if args.quick else d.warmup + d.joint)
+        print(f"  training loop (MetaTrainer.train)     {fmt_rate(loop.rate)}   {loop.iterations} meta-iterations, "
+              f"{100 * loop.joint_share:.0f}% of group-iterations in the joint phase", flush=True)
+        print("    time split: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in loop.split.items())
+              + "; per update: " + ", ".join(f"{k.split()[0]} {v:.1f} ms" for k, v in loop.ms_per_update.items()),
+              flush=True)
+        sb3 = "skipped (--no-sb3)" if args.no_sb3 else sb3_rate(tasks, seconds)
+        ratio = loop.rate.per_second / sb3.per_second if isinstance(sb3, Rate) else float("nan")
+        print(f"  SB3 PPO learn (same batch settings)   {fmt_rate(sb3)}"
+              + (f"   loop/SB3 {ratio:.1f}x (target >= 10x)" if isinstance(sb3, Rate) else ""), flush=True)
+        rows.append((name, raw, roll, loop, sb3))
+
+    print("\n| task | raw env steps/s | rollout steps/s | rollout/raw | loop steps/s | SB3 PPO steps/s | loop/SB3 "
+          "| loop time: rollouts / master upd / sub upd / views / other |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name, raw, roll, loop, sb3 in rows:
+        sb3_s = f"{sb3.per_second:,.0f}" if isinstance(sb3, Rate) else "n/a"
+        ratio = f"{loop.rate.per_second / sb3.per_second:.1f}x" if isinstance(sb3, Rate) else "n/a"
+        shares = " / ".join(f"{100 * loop.split[k]:.0f}%" for k in ("rollouts", "master updates", "sub updates",
+                                                                      "views", "other"))
+        print(f"| {name} | {raw.per_second:,.0f} | {roll.per_second:,.0f} | {roll.per_second / raw.per_second:.2f} "
+              f"| {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} | {shares} |")
+    print(f"\ntotal {time.perf_counter() - begin:.0f} s; torch threads at the end: {torch.get_num_threads()}")
+    for name, *_, sb3 in rows:
+        if isinstance(sb3, str):
+            print(f"SB3 for {name}: {sb3}")
+
+
+if __name__ == "__main__":
+    main()

@@ -63,6 +63,12 @@ class PPOTorch(Learner):
         - ``adv_norm``: "batch" standardises advantages over the whole view once (the original, from
           baselines' pposgd), "minibatch" per minibatch (CleanRL), "none" leaves them raw.
         - ``normalize_obs``: running mean/std of observations, clipped to ±``obs_clip`` (the original).
+          Off for a master by default: a master lives for one task, and a normaliser started from its
+          first batch keeps shifting its inputs while it should be committing (on Moving Bandits a fresh
+          master reached 0.85 of the oracle over 9 iterations with it, 0.93 without; docs/results.md).
+        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer. 0.01 (CleanRL) starts
+          every sub-policy near-uniform, so a master cannot tell them apart; a gain of 1 gives each a
+          distinct random drift to choose between, which breaks the symmetry (docs/results.md).
         - ``num_threads``: torch intra-op threads set at construction (<= 0 leaves torch's setting).
         """
         if role not in ROLES:
@@ -82,8 +88,9 @@ class PPOTorch(Learner):
             "gamma": 0.99,
             "lam": 0.98,
             "adv_norm": "batch",
-            "normalize_obs": True,
+            "normalize_obs": not master,
             "obs_clip": 5.0,
+            "policy_init_gain": 0.01,
             "init_log_std": 0.0,  # Box only: state-independent log-std at the start
             "adam_eps": 1e-5,
             "num_threads": 1,
@@ -111,7 +118,8 @@ class PPOTorch(Learner):
 
         init = make_generator(init_seed)
         hidden = [int(h) for h in cfg["hidden_sizes"]]
-        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=0.01, generator=init)
+        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=float(cfg["policy_init_gain"]),
+                          generator=init)
         self.value = mlp([self._obs_dim, *hidden, 1], out_gain=1.0, generator=init)
         # the update calls the networks functionally on these live parameters (no nn.Module call overhead)
         self._policy_layers, self._value_layers = mlp_layers(self.policy), mlp_layers(self.value)

@@ -81,8 +81,19 @@ def test_default_config_follows_the_paper() -> None:
     for cfg in (master, sub):
         got = (cfg["clip_coef"], cfg["epochs"], cfg["ent_coef"], cfg["gamma"], cfg["lam"])
         assert got == (0.2, 10, 0.0, 0.99, 0.98)
-        assert cfg["clip_vloss"] and cfg["normalize_obs"] and cfg["obs_clip"] == 5.0
+        assert cfg["clip_vloss"] and cfg["obs_clip"] == 5.0
         assert tuple(cfg["hidden_sizes"]) == (64, 64)
+    assert sub["normalize_obs"] and not master["normalize_obs"]  # a fresh master commits faster unnormalised
+
+
+def test_policy_init_gain_sets_the_spread_of_initial_action_preferences() -> None:
+    obs = np.random.default_rng(0).normal(size=(256, 6)).astype(np.float32)
+    spreads = []
+    for gain in (0.01, 1.0):
+        pi = make(config={"policy_init_gain": gain})
+        logits = pi.policy(torch.as_tensor(pi.normalize(obs)))
+        spreads.append(float(logits.std()))
+    assert spreads[1] > 20 * spreads[0]
 
 
 def test_unknown_or_bad_config_raises() -> None:

@@ -2,8 +2,10 @@
 
 For each task (paper settings, ``envs_per_group`` E envs per group), in one process, one after another:
 
-- raw: the task's vector env (E envs) stepped with pre-sampled random actions, a reset every rollout;
-- rollout: ``collect_rollout`` with a ppo-torch master and K ppo-torch sub-policies, no updates;
+- raw: the G=8 groups' vector envs (E envs each) stepped in turn with pre-sampled random actions, a
+  reset every rollout (what the loop's envs do without any policy);
+- rollout: ``collect_rollouts`` over the same G groups in lockstep, as the training loop runs them, with
+  a ppo-torch master per group and K shared ppo-torch sub-policies, no updates;
 - loop: ``MetaTrainer(RunConfig(task=...)).train()`` from scratch with the paper's defaults (G=8
   groups), no output directory, stopped once the time is used and (not with --quick) W+U
   meta-iterations are done; its time is split into rollouts, master updates, sub-policy updates,
@@ -40,14 +42,16 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 import mlsh_core.group as group_module  # noqa: E402
+import mlsh_core.trainer as trainer_module  # noqa: E402
 from mlsh_core import registry  # noqa: E402
 from mlsh_core.learner import LearnerContext  # noqa: E402
-from mlsh_core.rollout import collect_rollout  # noqa: E402
+from mlsh_core.rollout import RolloutJob, collect_rollouts  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 
 TASKS = ("moving_bandits", "four_rooms")
 LEARNER = "ppo-torch"
 RANDOM_CHOICE_PROB = RunConfig.random_choice_prob  # what the training loop uses
+GROUPS = RunConfig.groups
 
 
 @dataclasses.dataclass
@@ -77,48 +81,50 @@ def repeat_for(fn: Callable[[], int], seconds: float, min_calls: int = 2) -> Rat
 def raw_rate(tasks, seconds: float) -> Rate:
     d = tasks.defaults
     E, T = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group)
-    env = tasks.make_vec(E)
-    env.action_space.seed(0)
-    actions = [env.action_space.sample() for _ in range(T)]
+    envs = [tasks.make_vec(E) for _ in range(GROUPS)]
+    envs[0].action_space.seed(0)
+    actions = [envs[0].action_space.sample() for _ in range(T)]
     rng = np.random.default_rng(0)
 
     def one() -> int:
-        env.reset(seed=int(rng.integers(2**31)), options={"task": tasks.sample(rng)})
+        for env in envs:
+            env.reset(seed=int(rng.integers(2**31)), options={"task": tasks.sample(rng)})
         for a in actions:
-            env.step(a)
-        return E * T
+            for env in envs:
+                env.step(a)
+        return GROUPS * E * T
 
     try:
         return repeat_for(one, seconds)
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
 
 def rollout_rate(tasks, seconds: float) -> Rate:
     d = tasks.defaults
     E, T, K, N = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group), d.num_subs, d.macro_duration
-    env = tasks.make_vec(E)
+    envs = [tasks.make_vec(E) for _ in range(GROUPS)]
     cls = registry.load_learner(LEARNER)
     ctx = LearnerContext(role="master", index=0, num_envs=E, macro_duration=N, warmup=d.warmup, joint=d.joint,
                          rollout_steps=d.rollout_steps)
-    master = cls(env.single_observation_space, gym.spaces.Discrete(K), ctx, {}, 0)
-    subs = [cls(env.single_observation_space, env.single_action_space, dataclasses.replace(ctx, role="sub", index=k),
-                {}, k + 1) for k in range(K)]
+    space = envs[0].single_observation_space
+    masters = [cls(space, gym.spaces.Discrete(K), ctx, {}, g) for g in range(GROUPS)]
+    subs = [cls(space, envs[0].single_action_space, dataclasses.replace(ctx, role="sub", index=k), {}, 100 + k)
+            for k in range(K)]
     rng = np.random.default_rng(0)
 
     def one() -> int:
-        r = collect_rollout(env, master, subs, task=tasks.sample(rng), steps=T, macro_duration=N, rng=rng,
-                            env_ids=np.arange(E), random_choice_prob=RANDOM_CHOICE_PROB, train_master=True,
-                            train_subs=True)
-        return r.steps
+        jobs = [RolloutJob(env, m, tasks.sample(rng), rng, np.arange(E) + g * E, RANDOM_CHOICE_PROB,
+                           train_subs=True) for g, (env, m) in enumerate(zip(envs, masters))]
+        return sum(r.steps for r in collect_rollouts(jobs, subs, steps=T, macro_duration=N))
 
     try:
         return repeat_for(one, seconds)
     finally:
-        env.close()
+        for env in envs:
+            env.close()
 
-
-# ---------------------------------------------------------------------------------------------- the training loop
 
 @contextlib.contextmanager
 def timed_loop_parts() -> Iterator[tuple[dict[str, float], dict[str, int]]]:
@@ -126,7 +132,7 @@ def timed_loop_parts() -> Iterator[tuple[dict[str, float], dict[str, int]]]:
     times: dict[str, float] = defaultdict(float)
     calls: dict[str, int] = defaultdict(int)
     cls = registry.load_learner(LEARNER)
-    saved = {"rollout": group_module.collect_rollout, "master_view": group_module.master_view,
+    saved = {"rollout": trainer_module.collect_rollouts, "master_view": group_module.master_view,
              "sub_policy_views": group_module.sub_policy_views, "update": cls.update}
 
     def timed(key: str, fn: Callable) -> Callable:
@@ -143,14 +149,14 @@ def timed_loop_parts() -> Iterator[tuple[dict[str, float], dict[str, int]]]:
         key = "master updates" if self.context.role == "master" else "sub updates"
         return timed(key, saved["update"])(self, view)
 
-    group_module.collect_rollout = timed("rollouts", saved["rollout"])
+    trainer_module.collect_rollouts = timed("rollouts", saved["rollout"])
     group_module.master_view = timed("views", saved["master_view"])
     group_module.sub_policy_views = timed("views", saved["sub_policy_views"])
     cls.update = update
     try:
         yield times, calls
     finally:
-        group_module.collect_rollout = saved["rollout"]
+        trainer_module.collect_rollouts = saved["rollout"]
         group_module.master_view = saved["master_view"]
         group_module.sub_policy_views = saved["sub_policy_views"]
         cls.update = saved["update"]

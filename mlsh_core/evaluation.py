@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from mlsh_core.group import Group
+from mlsh_core.rollout import collect_rollouts
 from mlsh_core.trainer import MetaTrainer
 
 
@@ -49,18 +50,23 @@ def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None =
         raise ValueError(f"need at least one task and one iteration, got tasks={num_tasks} iterations={iterations}")
     tasks = trainer.tasks
     rng = np.random.default_rng(seed)
-    sampled, curves = [], []
-    for i in range(num_tasks):
-        task = tasks.sample(rng)
-        group = Group(i, tasks, trainer.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
-                      macro_duration=cfg.macro_duration, warmup=iterations, joint=1, first_warmup=iterations,
-                      random_choice_prob=random_choice_prob, switch_mode=cfg.switch_mode, gamma=cfg.gamma,
-                      lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False)
-        group.start_task(task)
-        curves.append([group.run_iteration(trainer.subs).episode_return_mean for _ in range(iterations)])
-        group.close()
-        sampled.append(task)
-    return EvalResult(tasks.name, sampled, np.asarray(curves, dtype=np.float64), tasks.oracle_return())
+    sampled = [tasks.sample(rng) for _ in range(num_tasks)]
+    groups = [Group(i, tasks, trainer.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
+                    macro_duration=cfg.macro_duration, warmup=iterations, joint=1, first_warmup=iterations,
+                    random_choice_prob=random_choice_prob, switch_mode=cfg.switch_mode, gamma=cfg.gamma,
+                    lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False) for i in range(num_tasks)]
+    curves = np.zeros((num_tasks, iterations))
+    try:
+        for g, task in zip(groups, sampled):
+            g.start_task(task)
+        for it in range(iterations):  # all tasks in lockstep, φ frozen (every group stays in warmup)
+            rollouts = collect_rollouts([g.begin_iteration() for g in groups], trainer.subs, steps=groups[0].steps,
+                                        macro_duration=cfg.macro_duration)
+            curves[:, it] = [g.finish_iteration(r).episode_return_mean for g, r in zip(groups, rollouts)]
+    finally:
+        for g in groups:
+            g.close()
+    return EvalResult(tasks.name, sampled, curves, tasks.oracle_return())
 
 
 def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path]:

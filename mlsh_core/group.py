@@ -13,7 +13,7 @@ import numpy as np
 
 from mlsh_core import schedule
 from mlsh_core.learner import Learner
-from mlsh_core.rollout import collect_rollout
+from mlsh_core.rollout import Rollout, RolloutJob, collect_rollouts
 from mlsh_core.tasks import Task, TaskDistribution
 from mlsh_core.views import View, master_view, sub_policy_views
 
@@ -38,13 +38,14 @@ class Group:
     def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
                  steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
-                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
+                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None,
+                 update_master: bool = True) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
         self.envs, self.macro_duration = envs, macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
         self.warmup, self.joint = warmup, joint
         self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam
-        self.new_tasks = new_tasks
+        self.new_tasks, self.update_master = new_tasks, update_master
         self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
         self.env = tasks.make_vec(envs)
@@ -70,20 +71,24 @@ class Group:
     def phase(self) -> str:
         return schedule.phase(self.iteration_in_task, self.task_warmup)
 
-    def run_iteration(self, subs: Sequence[Learner], update_master: bool = True) -> GroupResult:
+    def begin_iteration(self) -> RolloutJob:
+        """What this iteration's rollout needs (a new task's master is made here when none exists yet)."""
         if self.master is None:
             self.start_task()
+        joint = self.phase == schedule.JOINT
+        return RolloutJob(self.env, self.master, self.task, self.rng, self.env_ids, self.random_choice_prob,
+                          train_master=self.update_master, train_subs=joint,
+                          bootstrap_sub_values=joint and self.switch_mode == "across")
+
+    def finish_iteration(self, rollout: Rollout) -> GroupResult:
+        """Update θ from the master view, cut the sub-policy views (joint phase), move the schedule on."""
         phase = self.phase
-        joint = phase == schedule.JOINT
-        rollout = collect_rollout(self.env, self.master, subs, task=self.task, steps=self.steps,
-                                  macro_duration=self.macro_duration, rng=self.rng, env_ids=self.env_ids,
-                                  random_choice_prob=self.random_choice_prob, train_master=update_master,
-                                  train_subs=joint, bootstrap_sub_values=joint and self.switch_mode == "across")
         if not np.all(np.isfinite(rollout.rewards)):
             raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
                                      f"on task {self.task!r}")
-        master_metrics = self.master.update(master_view(rollout)) if update_master else {}
-        views = sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam) if joint else []
+        master_metrics = self.master.update(master_view(rollout)) if self.update_master else {}
+        views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam)
+                 if phase == schedule.JOINT else [])
         rets = rollout.episode_returns
         result = GroupResult(group=self.index, task=self.task, task_count=self.task_count, phase=phase,
                              iteration_in_task=self.iteration_in_task, env_steps=rollout.steps,
@@ -93,6 +98,12 @@ class Group:
         if self.new_tasks and schedule.task_finished(self.iteration_in_task, self.task_warmup, self.joint):
             self.start_task()
         return result
+
+    def run_iteration(self, subs: Sequence[Learner]) -> GroupResult:
+        """One iteration of this group alone (the trainer runs its groups in lockstep instead)."""
+        job = self.begin_iteration()
+        rollout = collect_rollouts([job], subs, steps=self.steps, macro_duration=self.macro_duration)[0]
+        return self.finish_iteration(rollout)
 
     def state(self) -> dict[str, Any]:
         return {"rng": self.rng.bit_generator.state, "task": self.task, "task_count": self.task_count,

@@ -1,4 +1,4 @@
-"""The hierarchical rollout: one group's vector env, its master, the shared sub-policies. Plain numpy.
+"""The hierarchical rollout: each group's vector env and master, the shared sub-policies. Plain numpy.
 
 The master acts at each env's macro boundary (every N steps, and at the first step of every
 episode); the active sub-policy acts every step. Each env keeps its own macro clock, so an episode
@@ -55,6 +55,21 @@ def _assign(store: dict[str, np.ndarray], extras: dict[str, np.ndarray], t: int,
         store[key][t, rows] = value
 
 
+@dataclass
+class RolloutJob:
+    """One group's part of a collection: its env (on its task), its master, its RNG and its flags."""
+
+    env: gym.vector.VectorEnv
+    master: Learner
+    task: object
+    rng: np.random.Generator
+    env_ids: np.ndarray
+    random_choice_prob: float = 0.0
+    train_master: bool = True
+    train_subs: bool = False
+    bootstrap_sub_values: bool = False
+
+
 def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[Learner], *, task,
                     steps: int, macro_duration: int, rng: np.random.Generator, env_ids: np.ndarray,
                     random_choice_prob: float = 0.0, train_master: bool = True, train_subs: bool = False,
@@ -63,17 +78,44 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
 
     ``random_choice_prob``: probability that the master's choice is replaced by a uniformly random
     sub-policy (the original used 0.1); the replaced choice is what the master learns from.
+    ``train_subs``: whether this experience will train the sub-policies (passed to their ``act``).
     ``bootstrap_sub_values``: also record the active sub-policy's ``value`` extra of the successor
     where an env's sequence is cut (needed to run advantage estimation across switches).
     """
-    mode = env.metadata.get("autoreset_mode")
-    if mode not in (gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.SAME_STEP.value):
-        raise ValueError(f"the rollout needs a vector env with autoreset_mode=SAME_STEP, got {mode!r}; build it "
-                         "with TaskDistribution.make_vec or gym.make_vec(..., vector_kwargs={'autoreset_mode': "
-                         "gymnasium.vector.AutoresetMode.SAME_STEP})")
-    E, T, K, N = env.num_envs, steps, len(subs), macro_duration
-    obs, _ = env.reset(seed=int(rng.integers(2**31)), options={"task": task})
-    obs_shape, act_space = env.single_observation_space.shape, env.single_action_space
+    job = RolloutJob(env, master, task, rng, np.asarray(env_ids), random_choice_prob, train_master, train_subs,
+                     bootstrap_sub_values)
+    return collect_rollouts([job], subs, steps=steps, macro_duration=macro_duration)[0]
+
+
+def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, steps: int,
+                     macro_duration: int) -> list[Rollout]:
+    """Run several groups in lockstep: each group's env and master apart, each sub-policy once per step
+    over the rows of all groups where it is active (split only by ``train_subs``).
+
+    Batching the shared sub-policies across groups is what keeps the rollout near the env's own
+    speed: an ``act`` call costs tens of µs whatever its batch, so G groups would pay G times more.
+    Each group's own randomness (resets, random choices) comes from its own RNG, so a group's rollout
+    depends on the others only through the sub-policies' shared RNG streams.
+    """
+    for job in jobs:
+        mode = job.env.metadata.get("autoreset_mode")
+        if mode not in (gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.SAME_STEP.value):
+            raise ValueError(f"the rollout needs a vector env with autoreset_mode=SAME_STEP, got {mode!r}; build "
+                             "it with TaskDistribution.make_vec or gym.make_vec(..., vector_kwargs={'autoreset_mode':"
+                             " gymnasium.vector.AutoresetMode.SAME_STEP})")
+    sizes = [job.env.num_envs for job in jobs]
+    bounds = np.concatenate([[0], np.cumsum(sizes)])
+    slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+    E, T, K, N = int(bounds[-1]), steps, len(subs), macro_duration
+    first = jobs[0].env
+    obs_shape, act_space = first.single_observation_space.shape, first.single_action_space
+    obs = np.zeros((E,) + obs_shape, dtype=np.float32)
+    for job, sl in zip(jobs, slices):
+        obs[sl], _ = job.env.reset(seed=int(job.rng.integers(2**31)), options={"task": job.task})
+    env_ids = np.concatenate([np.asarray(job.env_ids) for job in jobs])
+    train_rows = np.concatenate([np.full(n, job.train_subs) for job, n in zip(jobs, sizes)])
+    boot_rows = np.concatenate([np.full(n, job.bootstrap_sub_values) for job, n in zip(jobs, sizes)])
+
     obs_buf = np.zeros((T, E) + obs_shape, dtype=np.float32)
     next_obs_buf = np.zeros_like(obs_buf)
     act_buf = np.zeros((T, E) + act_space.shape, dtype=act_space.dtype)
@@ -85,62 +127,78 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
     random_buf = np.zeros((T, E), dtype=bool)
     sub_extras: dict[str, np.ndarray] = {}
     master_extras: dict[str, np.ndarray] = {}
-    boot = np.full((T, E), np.nan, dtype=np.float32) if bootstrap_sub_values else None
+    boot = np.full((T, E), np.nan, dtype=np.float32) if boot_rows.any() else None
 
     macro_pos = np.zeros(E, dtype=np.int64)
     choice = np.zeros(E, dtype=np.int64)
     ep_return = np.zeros(E, dtype=np.float64)
     ep_len = np.zeros(E, dtype=np.int64)
-    episode_returns: list[float] = []
-    episode_lengths: list[int] = []
+    episodes: list[tuple[int, float, int]] = []  # (row, return, length)
     actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
+    reward = np.zeros(E, dtype=np.float32)
+    terminated, truncated = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
+    final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
 
     act_rows_shape = (-1,) + act_space.shape
-    groups: list[tuple[int, np.ndarray]] = []  # (k, rows where sub k acts): changes only when the master acts
+    calls: list[tuple[int, bool, np.ndarray]] = []  # (k, training, rows): changes only when a master acts
     for t in range(T):
         need = macro_pos == 0
         if need.any():
-            picked, extras = master.act(obs[need], env_ids[need], train_master)
-            picked = np.asarray(picked, dtype=np.int64).reshape(-1)
-            swap = rng.random(picked.shape[0]) < random_choice_prob
-            picked = np.where(swap, rng.integers(K, size=picked.shape[0]), picked)
-            choice[need] = picked
-            random_buf[t, need] = swap
-            _assign(master_extras, extras, t, need, (T, E))
-            groups = [(k, rows) for k in range(K) if (rows := np.flatnonzero(choice == k)).size]
-        for k, rows in groups:
-            a, extras = subs[k].act(obs[rows], env_ids[rows], train_subs)
+            for job, sl in zip(jobs, slices):
+                rows = np.flatnonzero(need[sl]) + sl.start
+                if not rows.size:
+                    continue
+                picked, extras = job.master.act(obs[rows], env_ids[rows], job.train_master)
+                picked = np.asarray(picked, dtype=np.int64).reshape(-1)
+                swap = job.rng.random(picked.shape[0]) < job.random_choice_prob
+                picked = np.where(swap, job.rng.integers(K, size=picked.shape[0]), picked)
+                choice[rows] = picked
+                random_buf[t, rows] = swap
+                _assign(master_extras, extras, t, rows, (T, E))
+            calls = [(k, flag, rows) for k in range(K) for flag in (False, True)
+                     if (rows := np.flatnonzero((choice == k) & (train_rows == flag))).size]
+        for k, flag, rows in calls:
+            a, extras = subs[k].act(obs[rows], env_ids[rows], flag)
             actions[rows] = np.asarray(a).reshape(act_rows_shape)
             _assign(sub_extras, extras, t, rows, (T, E))
         obs_buf[t], act_buf[t], choice_buf[t], start_buf[t] = obs, actions, choice, need
-        obs, reward, terminated, truncated, info = env.step(actions)
-        done = terminated | truncated
+        final_obs.clear()
+        for job, sl in zip(jobs, slices):
+            o, r, te, tr, info = job.env.step(actions[sl])
+            obs[sl], reward[sl], terminated[sl], truncated[sl] = o, r, te, tr
+            d = te | tr
+            if d.any():
+                final_obs.append((sl, d, np.stack(info["final_obs"][d])))
         # the successor is the new observation except where an episode ended (there: its final one)
         next_obs_buf[t], rew_buf[t], term_buf[t], trunc_buf[t] = obs, reward, terminated, truncated
         ep_return += reward
         ep_len += 1
         macro_pos += 1
-        final = None
-        if done.any():
-            final = np.stack(info["final_obs"][done])
-            next_obs_buf[t, done] = final
+        if final_obs:
+            done = terminated | truncated
+            for sl, d, final in final_obs:
+                next_obs_buf[t, sl][d] = final
             for e in np.flatnonzero(done):
-                episode_returns.append(float(ep_return[e]))
-                episode_lengths.append(int(ep_len[e]))
+                episodes.append((int(e), float(ep_return[e]), int(ep_len[e])))
             ep_return[done], ep_len[done] = 0.0, 0
             macro_pos[done] = 0
         macro_pos[macro_pos >= N] = 0
         if boot is not None:
-            successor = obs.copy()  # in the env's dtype, as the sub-policies act on it
-            if final is not None:
-                successor[done] = final
-            cut = truncated & ~terminated if t < T - 1 else ~terminated
-            _bootstrap(boot, subs, choice, successor, env_ids, cut, t)
+            cut = (truncated & ~terminated if t < T - 1 else ~terminated) & boot_rows
+            _bootstrap(boot, subs, choice, next_obs_buf[t], env_ids, cut, t)
 
-    return Rollout(obs=obs_buf, actions=act_buf, rewards=rew_buf, next_obs=next_obs_buf, terminated=term_buf,
-                   truncated=trunc_buf, sub_choice=choice_buf, macro_start=start_buf, master_random=random_buf,
-                   env_ids=np.asarray(env_ids), num_subs=K, sub_extras=sub_extras, master_extras=master_extras,
-                   sub_bootstrap_values=boot, episode_returns=episode_returns, episode_lengths=episode_lengths)
+    out = []
+    for job, sl in zip(jobs, slices):
+        mine = [(ret, length) for row, ret, length in episodes if sl.start <= row < sl.stop]
+        out.append(Rollout(
+            obs=obs_buf[:, sl], actions=act_buf[:, sl], rewards=rew_buf[:, sl], next_obs=next_obs_buf[:, sl],
+            terminated=term_buf[:, sl], truncated=trunc_buf[:, sl], sub_choice=choice_buf[:, sl],
+            macro_start=start_buf[:, sl], master_random=random_buf[:, sl], env_ids=np.asarray(job.env_ids),
+            num_subs=K, sub_extras={k: v[:, sl] for k, v in sub_extras.items()},
+            master_extras={k: v[:, sl] for k, v in master_extras.items()},
+            sub_bootstrap_values=None if not job.bootstrap_sub_values else boot[:, sl],
+            episode_returns=[r for r, _ in mine], episode_lengths=[n for _, n in mine]))
+    return out
 
 
 def _bootstrap(boot: np.ndarray, subs: Sequence[Learner], choice: np.ndarray, successor: np.ndarray,

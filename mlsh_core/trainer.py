@@ -20,6 +20,7 @@ from mlsh_core import checkpoint, registry, schedule
 from mlsh_core.group import Group, GroupResult
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
+from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
 from mlsh_core.views import SWITCH_MODES, View
 
@@ -140,7 +141,9 @@ class MetaTrainer:
     # -- one iteration ----------------------------------------------------------------------------
     def step(self) -> tuple[list[GroupResult], list[dict[str, float]]]:
         """One meta-iteration: every group's rollout and master update, then one φ update."""
-        results = [g.run_iteration(self.subs) for g in self.groups]
+        jobs = [g.begin_iteration() for g in self.groups]
+        rollouts = collect_rollouts(jobs, self.subs, steps=self.groups[0].steps, macro_duration=self.cfg.macro_duration)
+        results = [g.finish_iteration(r) for g, r in zip(self.groups, rollouts)]
         sub_metrics: list[dict[str, float]] = [{} for _ in self.subs]
         joint = [r for r in results if r.phase == schedule.JOINT]
         for k, sub in enumerate(self.subs):

@@ -74,3 +74,29 @@ def test_bootstrap_values_recorded_where_sequences_are_cut():
     boot = r.sub_bootstrap_values[:, 0]
     assert np.flatnonzero(~np.isnan(boot)).tolist() == [6, 9]  # time-limit truncation and the rollout's end
     assert boot[6] == 3.0
+
+
+def test_lockstep_groups_equal_solo_rollouts_and_batch_the_sub_policies():
+    from mlsh_core.rollout import RolloutJob, collect_rollouts
+
+    def job(task, seed, ids, train):
+        master = make_learner("master")
+        master.rule = lambda obs, env_ids: env_ids % 2
+        return RolloutJob(CountTasks(episode_length=5).make_vec(2), master, task, np.random.default_rng(seed),
+                          np.asarray(ids), random_choice_prob=0.3, train_subs=train)
+
+    subs = [make_learner(action=0), make_learner(action=1)]
+    together = collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], False)], subs, steps=12, macro_duration=3)
+    calls = sum(s.calls for s in subs)
+    solo = [collect_rollouts([job(1, 0, [0, 1], True)], subs, steps=12, macro_duration=3)[0],
+            collect_rollouts([job(2, 1, [2, 3], False)], subs, steps=12, macro_duration=3)[0]]
+    for a, b in zip(together, solo):
+        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "sub_choice", "macro_start",
+                     "master_random"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert a.episode_returns == b.episode_returns
+    assert calls == sum(s.calls for s in subs) - calls  # flags differ: no batching possible, same calls
+    # groups with the same flag share one call per sub-policy and step, instead of one per group
+    before = sum(s.calls for s in subs)
+    collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], True)], subs, steps=12, macro_duration=3)
+    assert sum(s.calls for s in subs) - before <= 12 * 2

@@ -106,7 +106,7 @@ def main() -> None:
     p.add_argument("--master-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--sub-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--no-stagger", action="store_true")
-    p.add_argument("--random-choice-prob", type=float, default=0.1)
+    p.add_argument("--random-choice-prob", type=float, default=RunConfig.random_choice_prob)
     p.add_argument("--skip-baselines", action="store_true")
     p.add_argument("--json", help="also write the rows here")
     a = p.parse_args()

@@ -66,9 +66,11 @@ class PPOTorch(Learner):
           Off for a master by default: a master lives for one task, and a normaliser started from its
           first batch keeps shifting its inputs while it should be committing (on Moving Bandits a fresh
           master reached 0.85 of the oracle over 9 iterations with it, 0.93 without; docs/results.md).
-        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer. 0.01 (CleanRL) starts
-          every sub-policy near-uniform, so a master cannot tell them apart; a gain of 1 gives each a
-          distinct random drift to choose between, which breaks the symmetry (docs/results.md).
+        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer. 0.01 (CleanRL) starts a
+          policy near-uniform: right for a fresh master, but sub-policies that all start uniform look
+          alike to their masters, and on Moving Bandits they often learned the same goal. A gain of 1
+          (the sub-policy default) gives each a distinct random drift to choose between, which breaks
+          the symmetry (docs/results.md).
         - ``num_threads``: torch intra-op threads set at construction (<= 0 leaves torch's setting).
         """
         if role not in ROLES:
@@ -90,7 +92,7 @@ class PPOTorch(Learner):
             "adv_norm": "batch",
             "normalize_obs": not master,
             "obs_clip": 5.0,
-            "policy_init_gain": 0.01,
+            "policy_init_gain": 0.01 if master else 1.0,
             "init_log_std": 0.0,  # Box only: state-independent log-std at the start
             "adam_eps": 1e-5,
             "num_threads": 1,

@@ -43,8 +43,8 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--envs-per-group", type=int, help="E, envs in each group's vector env (default: the task's)")
     p.add_argument("--total-steps", type=int, help="stop after this many env steps in all (default: the task's)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--random-choice-prob", type=float, default=0.0,
-                   help="probability a master choice is replaced by a random sub-policy (default 0; the original used 0.1)")
+    p.add_argument("--random-choice-prob", type=float, default=0.1,
+                   help="probability a master choice is replaced by a random sub-policy (default 0.1, as the original)")
     p.add_argument("--switch-mode", choices=("truncate", "across"), default="truncate",
                    help="sub-policy advantages: cut at a switch (truncate) or run across it as the original did")
     p.add_argument("--no-stagger", action="store_true", help="start every group's warmup together")

@@ -41,9 +41,7 @@ class RunConfig:
     envs_per_group: int | None = None
     total_steps: int | None = None
     seed: int = 0
-    # The original replaced 10% of master choices at random; on Moving Bandits that trains the unchosen
-    # sub-policy on the other task's goal and measured here it led to collapse (see docs/results.md).
-    random_choice_prob: float = 0.0
+    random_choice_prob: float = 0.1  # the original replaced 10% of master choices at random
     switch_mode: str = "truncate"
     stagger: bool = True
     task_sampling: str = "balanced"

@@ -84,6 +84,7 @@ def test_default_config_follows_the_paper() -> None:
         assert cfg["clip_vloss"] and cfg["obs_clip"] == 5.0
         assert tuple(cfg["hidden_sizes"]) == (64, 64)
     assert sub["normalize_obs"] and not master["normalize_obs"]  # a fresh master commits faster unnormalised
+    assert master["policy_init_gain"] == 0.01 and sub["policy_init_gain"] == 1.0  # distinct sub-policies at start
 
 
 def test_policy_init_gain_sets_the_spread_of_initial_action_preferences() -> None:

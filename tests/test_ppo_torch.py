@@ -93,7 +93,7 @@ def test_policy_init_gain_sets_the_spread_of_initial_action_preferences() -> Non
     for gain in (0.01, 1.0):
         pi = make(config={"policy_init_gain": gain})
         logits = pi.policy(torch.as_tensor(pi.normalize(obs)))
-        spreads.append(float(logits.std()))
+        spreads.append(float(logits.detach().std()))
     assert spreads[1] > 20 * spreads[0]
 
 

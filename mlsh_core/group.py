@@ -1,8 +1,10 @@
 """One group: a task, its vector env, its master. The unit of work a later layer can run elsewhere.
 
-A group's iteration is ``run_iteration``: collect D steps, update θ from the master view, and hand
-back the sub-policy views (used by the shared φ only in the joint phase). Everything a group needs
-between iterations is in ``state()``, so it can be checkpointed, resumed, or shipped to a worker.
+A group's iteration is ``begin_iteration`` (what its rollout needs), the rollout (run by the trainer
+for all its groups in lockstep, or alone by ``run_iteration``), then ``finish_iteration``: update θ
+from the master view and hand back the sub-policy views (used by the shared φ only in the joint
+phase). Everything a group needs between iterations is in ``state()``, so it can be checkpointed,
+resumed, or shipped to a worker.
 """
 from __future__ import annotations
 
@@ -38,14 +40,13 @@ class Group:
     def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
                  steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
-                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None,
-                 update_master: bool = True) -> None:
+                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
         self.envs, self.macro_duration = envs, macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
         self.warmup, self.joint = warmup, joint
         self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam
-        self.new_tasks, self.update_master = new_tasks, update_master
+        self.new_tasks = new_tasks
         self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
         self.env = tasks.make_vec(envs)
@@ -77,7 +78,7 @@ class Group:
             self.start_task()
         joint = self.phase == schedule.JOINT
         return RolloutJob(self.env, self.master, self.task, self.rng, self.env_ids, self.random_choice_prob,
-                          train_master=self.update_master, train_subs=joint,
+                          train_master=True, train_subs=joint,
                           bootstrap_sub_values=joint and self.switch_mode == "across")
 
     def finish_iteration(self, rollout: Rollout) -> GroupResult:
@@ -86,7 +87,7 @@ class Group:
         if not np.all(np.isfinite(rollout.rewards)):
             raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
                                      f"on task {self.task!r}")
-        master_metrics = self.master.update(master_view(rollout)) if self.update_master else {}
+        master_metrics = self.master.update(master_view(rollout))
         views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam)
                  if phase == schedule.JOINT else [])
         rets = rollout.episode_returns

@@ -47,26 +47,31 @@ def probe(trainer: MetaTrainer, episodes_per_env: int = 2) -> list[float]:
     return out
 
 
+# A flat policy gets PPO's standard near-uniform start; the gain of 1 that sub-policies get by default
+# is there to make K sub-policies distinct, and measured here it lowers a from-scratch policy's return.
+FLAT_CONFIG = {"policy_init_gain": 0.01}
+
+
 def flat_baselines(trainer: MetaTrainer, train_steps: int, seed: int) -> dict[str, float]:
     """Single policy from scratch per unseen task, and a shared policy fine-tuned per unseen task."""
     from learners.ppo_torch import PPOTorch
 
     cfg, tasks = trainer.cfg, trainer.tasks
     oracle = tasks.oracle_return()
-    shared = FlatPolicy(tasks, PPOTorch, envs=cfg.envs_per_group, rollout_steps=cfg.rollout_steps, seed=seed,
-                        groups=cfg.groups)
+    shared = FlatPolicy(tasks, PPOTorch, envs=cfg.envs_per_group, rollout_steps=cfg.rollout_steps,
+                        config=FLAT_CONFIG, seed=seed, groups=cfg.groups)
     shared.train_shared(max(1, train_steps // (cfg.rollout_steps * cfg.groups)))
     rng = np.random.default_rng(EVAL_SEED)
     eval_tasks = [tasks.sample(rng) for _ in range(EVAL_TASKS)]
     scratch, tuned = [], []
     for i, task in enumerate(eval_tasks):
         single = FlatPolicy(tasks, PPOTorch, envs=cfg.envs_per_group, rollout_steps=cfg.rollout_steps,
-                            seed=seed * 1000 + i)
+                            config=FLAT_CONFIG, seed=seed * 1000 + i)
         scratch.append([single.iteration([task])[0] for _ in range(EVAL_ITERS)])
         single.close()
         fine = copy.copy(shared)
         fine.policy = PPOTorch(shared.policy.observation_space, shared.policy.action_space, shared.policy.context,
-                               {}, 0)
+                               FLAT_CONFIG, 0)
         fine.policy.load_state(shared.policy.state())
         tuned.append([fine.iteration([task])[0] for _ in range(EVAL_ITERS)])
     shared.close()

@@ -56,6 +56,7 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
     p.add_argument("--eval-tasks", type=int, default=0, help="after training, evaluate on this many unseen tasks")
+    p.add_argument("--eval-iterations", type=int, help="master iterations per unseen task (default: W)")
     return p
 
 
@@ -98,7 +99,8 @@ def cmd_train(argv: Sequence[str]) -> int:
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
     if args.eval_tasks:
-        return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks)])
+        extra = [] if args.eval_iterations is None else ["--iterations", str(args.eval_iterations)]
+        return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks), *extra])
     return 0
 
 

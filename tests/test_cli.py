@@ -23,8 +23,10 @@ def _rows(path):
 
 def test_train_writes_metrics_checkpoint_plot_and_tensorboard(tmp_path):
     out = tmp_path / "run"
-    res = mlsh("--task", "moving_bandits", *TINY, "--total-steps", "2400", "--out", str(out))
+    res = mlsh("--task", "moving_bandits", *TINY, "--total-steps", "2400", "--out", str(out), "--eval-tasks", "2",
+               "--eval-iterations", "3")
     assert res.returncode == 0, res.stderr
+    assert len(_rows(out / "eval.csv")) == 3 and "unseen moving_bandits tasks" in res.stdout
     rows = _rows(out / "metrics.csv")
     assert len(rows) == 6 * 2  # 2400 steps / (2 groups x 200) = 6 iterations, one row per group
     assert {"iteration", "group", "task", "phase", "env_steps", "episode_return_mean", "master/policy_loss"} <= set(rows[0])

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+import gymnasium as gym
 import numpy as np
 
 from mlsh_core import checkpoint, registry, schedule
@@ -99,8 +100,6 @@ class MetaTrainer:
         probe = self.tasks.make_env()
         self.obs_space, self.act_space = probe.observation_space, probe.action_space
         probe.close()
-        import gymnasium as gym
-
         self.master_space = gym.spaces.Discrete(cfg.num_subs)
         check_learner_fits(self.master_cls, "master", self.master_space)
         check_learner_fits(self.sub_cls, "sub", self.act_space)

@@ -42,7 +42,7 @@ class Group:
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
                  new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
-        self.envs, self.macro_duration = envs, macro_duration
+        self.macro_duration = macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
         self.warmup, self.joint = warmup, joint
         self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam

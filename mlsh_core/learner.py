@@ -12,10 +12,13 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Mapping
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
 import gymnasium as gym
 import numpy as np
+
+if TYPE_CHECKING:  # views -> rollout -> learner: a runtime import here would be circular
+    from mlsh_core.views import View
 
 ROLES = ("master", "sub")
 
@@ -108,5 +111,3 @@ def check_learner_fits(learner_cls: type[Learner], role: str, action_space: gym.
         raise ValueError(f"learner {spec.name!r} cannot act in {action_space} as the {role} "
                          f"(it supports action spaces: {valid})")
 
-
-from mlsh_core.views import View  # noqa: E402  (for the annotation only; views does not import this module)

@@ -28,8 +28,10 @@ class TaskDefaults:
 class TaskDistribution(abc.ABC):
     """A distribution over tasks that share one observation and one action space.
 
-    Subclasses set ``name``, ``env_id`` and ``defaults`` and implement ``sample``. ``make_vec``
-    builds a gymnasium vector env with same-step autoreset, which is what the rollout expects.
+    Subclasses set ``name``, ``env_id`` and ``defaults`` and implement ``sample`` or ``task_set``; the
+    package that defines a subclass registers ``env_id`` with gymnasium when it is imported (as ``envs``
+    does), so the core needs to know no task package. ``make_vec`` builds a gymnasium vector env with
+    same-step autoreset, which is what the rollout expects.
     """
 
     name: str
@@ -51,13 +53,9 @@ class TaskDistribution(abc.ABC):
         return tasks[int(rng.integers(len(tasks)))]
 
     def make_env(self, **kwargs: Any) -> gym.Env:
-        import envs  # noqa: F401  (registers the built-in ids; plugins register their own)
-
         return gym.make(self.env_id, **{**self.env_kwargs, **kwargs})
 
     def make_vec(self, num_envs: int) -> gym.vector.VectorEnv:
-        import envs  # noqa: F401
-
         spec = gym.spec(self.env_id)
         mode = "vector_entry_point" if spec.vector_entry_point is not None else "sync"
         vector_kwargs = {} if mode == "vector_entry_point" else {"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}

@@ -63,6 +63,10 @@ class Core(abc.ABC):
     def render_frame(self, i: int) -> np.ndarray:
         """An HxWx3 uint8 image of sub-env ``i``."""
 
+    def agent_pixel(self, i: int) -> tuple[float, float]:
+        """Where sub-env ``i``'s agent is drawn in ``render_frame`` (row, col): the sub-policy pictures use it."""
+        raise NotImplementedError(f"{type(self).__name__} does not say where its agent is drawn")
+
     def check_actions(self, actions: Any) -> np.ndarray:
         """Actions as an (E,) integer array; ValueError for a wrong shape or an out-of-range action."""
         a = np.asarray(actions)
@@ -135,6 +139,11 @@ class CoreEnv(gym.Env):
         if self.render_mode == "rgb_array":
             return self._core.render_frame(0)
         return None
+
+    @property
+    def agent_pixel(self) -> tuple[float, float]:
+        """The agent's (row, col) in the frames ``render()`` returns."""
+        return self._core.agent_pixel(0)
 
 
 class CoreVectorEnv(VectorEnv):

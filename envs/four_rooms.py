@@ -123,6 +123,10 @@ class FourRoomsCore(Core):
     def observe(self) -> np.ndarray:
         return _EYE[self.pos]
 
+    def agent_pixel(self, i: int) -> tuple[float, float]:
+        row, col = CELLS[self.pos[i]]
+        return (row + 0.5) * _CELL_PX, (col + 0.5) * _CELL_PX
+
     def render_frame(self, i: int) -> np.ndarray:
         n = _CELL_PX
         img = blank(WALLS.shape[0] * n, WALLS.shape[1] * n)

@@ -103,6 +103,9 @@ class PointGoalCore(Core):
         """World (x, y) to image (row, col); y points up."""
         return (SIZE + _MARGIN - xy[1]) * _PX, (xy[0] + _MARGIN) * _PX
 
+    def agent_pixel(self, i: int) -> tuple[float, float]:
+        return self._to_px(self.pos[i])
+
     def render_frame(self, i: int) -> np.ndarray:
         side = int(round((SIZE + 2 * _MARGIN) * _PX))
         img = blank(side, side, (90, 90, 90))  # walls

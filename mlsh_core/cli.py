@@ -1,4 +1,4 @@
-"""The ``mlsh`` command: train (the default), ``list``, ``eval``.
+"""The ``mlsh`` command: train (the default), ``list``, ``eval``, ``render``.
 
 Imports stay light: torch or jax load only when a learner that needs them is asked for.
 """
@@ -30,7 +30,8 @@ def _key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
 def train_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="mlsh", description="Meta Learning Shared Hierarchies. Trains by default; "
-        "other commands: 'mlsh list' (learners and tasks), 'mlsh eval --run DIR' (fresh masters on unseen tasks).")
+        "other commands: 'mlsh list' (learners and tasks), 'mlsh eval --run DIR' (fresh masters on unseen tasks), "
+        "'mlsh render --run DIR' (a video, or pictures of the sub-policies).")
     p.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
     p.add_argument("--master", default="ppo-torch", help="learner for the master (default ppo-torch)")
     p.add_argument("--sub", default="ppo-torch", help="learner for the sub-policies (default ppo-torch)")
@@ -105,8 +106,10 @@ def cmd_train(argv: Sequence[str]) -> int:
 
 
 def cmd_eval(argv: Sequence[str]) -> int:
+    import dataclasses
+
     from mlsh_core.evaluation import evaluate, format_eval, write_eval
-    from mlsh_core.trainer import MetaTrainer
+    from mlsh_core.trainer import MetaTrainer, build_tasks
 
     p = argparse.ArgumentParser(prog="mlsh eval", description="Fresh masters on unseen tasks, sub-policies frozen.")
     p.add_argument("--run", required=True, help="run folder with a checkpoint")
@@ -115,16 +118,90 @@ def cmd_eval(argv: Sequence[str]) -> int:
     p.add_argument("--seed", type=int, default=12345, help="seed of the unseen tasks (default 12345)")
     p.add_argument("--random-choice-prob", type=float, default=0.0,
                    help="random replacement of master choices during evaluation (default 0)")
+    p.add_argument("--task", help="evaluate on another task distribution with the same spaces (transfer, e.g. "
+                   "ant_obstacle for a run on ant_twowalk); default: the run's task")
     p.add_argument("--out", help="folder for eval.csv/eval.png (default: the run folder)")
     args = p.parse_args(argv)
     trainer = MetaTrainer.from_checkpoint(args.run)
+    transfer = args.task is not None and args.task != trainer.cfg.task
     try:
-        result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob)
+        tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task, task_opts={})) if transfer else None
+        result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
-    files = write_eval(result, Path(args.out or args.run))
+    files = write_eval(result, Path(args.out or args.run), prefix=f"eval-{args.task}" if transfer else "eval")
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
+def cmd_render(argv: Sequence[str]) -> int:
+    import dataclasses
+
+    import numpy as np
+
+    from mlsh_core import render
+    from mlsh_core.trainer import MetaTrainer, build_tasks
+
+    p = argparse.ArgumentParser(prog="mlsh render", description="A video of an episode of a trained run (the "
+                                "master choosing, or one sub-policy forced), or, for a 2D task with a picture "
+                                "file (.png), each sub-policy's movement drawn as arrows on the world.")
+    p.add_argument("--run", required=True, help="run folder with a checkpoint")
+    p.add_argument("--task", help="task distribution to play on (default: the run's); another one needs --sub, "
+                   "and its spaces must be the run's")
+    p.add_argument("--sub", type=int, help="force sub-policy k for the whole episode (default: the master chooses)")
+    p.add_argument("--group", type=int, default=0, help="whose master and task to play (default group 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode (and of the task, for another task)")
+    p.add_argument("--max-steps", type=int, help="stop the episode after this many steps (default: its length)")
+    p.add_argument("--fps", type=float, default=20.0, help="frames per second of the video (default 20)")
+    p.add_argument("--episodes", type=int, default=8, help="forced episodes per sub-policy in a picture (default 8)")
+    p.add_argument("--out", help="FILE.gif or FILE.mp4 (video), or FILE.png (picture); default RUN/render.gif")
+    args = p.parse_args(argv)
+    out = Path(args.out or Path(args.run) / ("render.gif" if args.sub is None else f"render-sub{args.sub}.gif"))
+    picture = out.suffix.lower() in render.PICTURE_SUFFIXES
+    if not picture and out.suffix.lower() not in render.VIDEO_SUFFIXES:
+        raise ValueError(f"--out must end in one of {', '.join(render.VIDEO_SUFFIXES + render.PICTURE_SUFFIXES)}, "
+                         f"got {out.name!r}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
+    trainer = MetaTrainer.from_checkpoint(args.run)
+    try:
+        cfg = trainer.cfg
+        if not 0 <= args.group < cfg.groups:
+            raise ValueError(f"--group must be in 0..{cfg.groups - 1}, got {args.group}")
+        if args.sub is not None and not 0 <= args.sub < cfg.num_subs:
+            raise ValueError(f"--sub must be a sub-policy index in 0..{cfg.num_subs - 1}, got {args.sub}")
+        group = trainer.groups[args.group]
+        tasks, task = trainer.tasks, group.task
+        if args.task is not None and args.task != cfg.task:
+            from mlsh_core.evaluation import check_transfer
+
+            tasks = build_tasks(dataclasses.replace(cfg, task=args.task, task_opts={}))
+            check_transfer(trainer, tasks)
+            if args.sub is None and not picture:
+                raise ValueError(f"the run has no master for {args.task!r}: force a sub-policy with --sub k, or "
+                                 f"train masters there with 'mlsh eval --run {args.run} --task {args.task}'")
+            task = tasks.sample(np.random.default_rng(args.seed))
+        if picture:
+            path = render.movement_picture(tasks, trainer.subs, out, episodes=args.episodes, seed=args.seed,
+                                           max_steps=args.max_steps, task=task)
+            print(f"wrote {path}")
+            return 0
+        if args.sub is None and group.master is None:
+            raise ValueError(f"group {args.group} of the run has no master yet; force a sub-policy with --sub k")
+        env = tasks.make_env(render_mode="rgb_array")
+        try:
+            ep = render.episode(env, trainer.subs, cfg.macro_duration, task, master=group.master,
+                                master_env_id=int(group.env_ids[0]), sub=args.sub, seed=args.seed,
+                                max_steps=args.max_steps)
+        finally:
+            env.close()
+    finally:
+        trainer.close()
+    path = render.write_video(ep.frames, out, args.fps)
+    used = ", ".join(f"{k}: {int((ep.subs == k).sum())}" for k in range(cfg.num_subs))
+    print(f"{tasks.name} task {tasks.describe(task)}: {len(ep.subs)} steps, return {ep.ret:.2f}; steps per "
+          f"sub-policy {{{used}}}; wrote {path}")
     return 0
 
 
@@ -154,7 +231,7 @@ def cmd_list(argv: Sequence[str]) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "eval": cmd_eval}
+COMMANDS = {"list": cmd_list, "eval": cmd_eval, "render": cmd_render}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,6 +14,7 @@ import numpy as np
 
 from mlsh_core.group import Group
 from mlsh_core.rollout import collect_rollouts
+from mlsh_core.tasks import TaskDistribution, check_same_spaces
 from mlsh_core.trainer import MetaTrainer
 
 
@@ -42,16 +43,26 @@ class EvalResult:
 
 
 def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None = None, seed: int = 12345,
-             random_choice_prob: float = 0.0) -> EvalResult:
-    """Train a fresh master on each of ``num_tasks`` tasks drawn with ``seed`` (not the training seed)."""
+             random_choice_prob: float = 0.0, tasks: TaskDistribution | None = None) -> EvalResult:
+    """Train a fresh master on each of ``num_tasks`` tasks drawn with ``seed`` (not the training seed).
+
+    ``tasks`` evaluates on another distribution (transfer, e.g. φ from ``ant_twowalk`` on
+    ``ant_obstacle``): its spaces must equal the run's; the run's N is kept (φ was trained for it),
+    and W, D and E come from the new task's defaults unless ``iterations`` is given.
+    """
     cfg = trainer.cfg
-    iterations = cfg.warmup if iterations is None else iterations
+    envs, steps, warmup = cfg.envs_per_group, cfg.rollout_steps, cfg.warmup
+    if tasks is None:
+        tasks = trainer.tasks
+    elif tasks.name != trainer.tasks.name:
+        check_transfer(trainer, tasks)
+        envs, steps, warmup = tasks.defaults.envs_per_group, tasks.defaults.rollout_steps, tasks.defaults.warmup
+    iterations = warmup if iterations is None else iterations
     if num_tasks < 1 or iterations < 1:
         raise ValueError(f"need at least one task and one iteration, got tasks={num_tasks} iterations={iterations}")
-    tasks = trainer.tasks
     rng = np.random.default_rng(seed)
     sampled = [tasks.sample(rng) for _ in range(num_tasks)]
-    groups = [Group(i, tasks, trainer.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
+    groups = [Group(i, tasks, trainer.make_master, envs=envs, steps_per_iteration=steps,
                     macro_duration=cfg.macro_duration, warmup=iterations, joint=1, first_warmup=iterations,
                     random_choice_prob=random_choice_prob, switch_mode=cfg.switch_mode, gamma=cfg.gamma,
                     lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False) for i in range(num_tasks)]
@@ -67,6 +78,20 @@ def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None =
         for g in groups:
             g.close()
     return EvalResult(tasks.name, sampled, curves, tasks.oracle_return())
+
+
+def check_transfer(trainer: MetaTrainer, tasks: TaskDistribution) -> None:
+    """The sub-policies of ``trainer`` can act on ``tasks`` only if its spaces equal the run's (same body)."""
+    env = tasks.make_env()
+    try:
+        spaces = (env.observation_space, env.action_space)
+    finally:
+        env.close()
+    if spaces != (trainer.obs_space, trainer.act_space):
+        raise ValueError(f"task {tasks.name!r} has spaces {spaces}, but the run's sub-policies were trained on "
+                         f"{trainer.tasks.name!r} with {(trainer.obs_space, trainer.act_space)}; transfer needs the "
+                         "same observation and action spaces (the same body)")
+    check_same_spaces(tasks, np.random.default_rng(0))
 
 
 def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path]:

@@ -1,0 +1,227 @@
+"""What a trained hierarchy does, as pictures: a video of an episode, and each sub-policy's movement.
+
+``episode`` plays one episode of a run's hierarchy in a single rendering env: the master of a group
+picks a sub-policy every N steps (or one sub-policy is forced for the whole episode, as the
+original's ``--force_subpolicy``). Every frame carries a strip along its top in the colour of the
+sub-policy that acted, so a video shows the switches. ``movement_picture`` draws, for a 2D task,
+where each sub-policy takes the agent when it alone acts: the mean step direction in each patch
+of the world, as arrows on a frame of the world.
+
+Learners act with ``training=False`` here (a population learner acts with its mean). imageio
+(video) and matplotlib (pictures) are imported only when a file is written.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mlsh_core.tasks import Task, TaskDistribution
+
+# one colour per sub-policy (matplotlib's tab10), as RGB bytes
+SUB_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+                       (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)], np.uint8)
+VIDEO_SUFFIXES = (".gif", ".mp4")
+PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
+_STRIP = 6  # pixels of the sub-policy colour strip on each frame
+
+
+@dataclass
+class Episode:
+    task: Task
+    subs: np.ndarray  # (T,) the sub-policy that acted at each step
+    rewards: np.ndarray  # (T,)
+    frames: list[np.ndarray] = field(default_factory=list)  # T + 1 frames (the first after reset) if rendered
+    positions: list[Any] = field(default_factory=list)  # T + 1 agent positions (pixels or xy) if recorded
+
+    @property
+    def ret(self) -> float:
+        return float(self.rewards.sum())
+
+
+def _check_sub(sub: int | None, num_subs: int) -> None:
+    if sub is not None and not 0 <= sub < num_subs:
+        raise ValueError(f"--sub must be a sub-policy index in 0..{num_subs - 1}, got {sub}")
+
+
+def episode(env: Any, subs: list, macro_duration: int, task: Task, *, master: Any = None, master_env_id: int = 0,
+            sub: int | None = None, seed: int = 0, max_steps: int | None = None, render: bool = True,
+            position: str | None = None) -> Episode:
+    """Play one episode on ``task``; the master chooses every ``macro_duration`` steps unless ``sub`` is forced.
+
+    ``env`` is a single gymnasium env (made with ``render_mode="rgb_array"`` when ``render``);
+    ``position`` names an attribute of ``env.unwrapped`` (e.g. ``agent_pixel`` or ``agent_xy``) to
+    record after every step.
+    """
+    _check_sub(sub, len(subs))
+    if sub is None and master is None:
+        raise ValueError("give a master to choose the sub-policies, or force one with sub=k")
+    obs, _ = env.reset(seed=seed, options={"task": task})
+    ids = np.array([master_env_id], dtype=np.int64)
+    chosen, rewards, out = [], [], Episode(task, np.zeros(0, np.int64), np.zeros(0))
+    record = (lambda: out.positions.append(np.array(getattr(env.unwrapped, position), float))) if position else None
+    if render:
+        out.frames.append(env.render())
+    if record:
+        record()
+    k, t = 0, 0
+    while max_steps is None or t < max_steps:
+        if t % macro_duration == 0:
+            k = sub if sub is not None else int(np.asarray(master.act(obs[None], ids, False)[0]).reshape(-1)[0])
+        action = subs[k].act(obs[None], np.array([0], dtype=np.int64), False)[0][0]
+        obs, reward, terminated, truncated, _ = env.step(action)
+        chosen.append(k)
+        rewards.append(float(reward))
+        if render:
+            out.frames.append(_with_strip(env.render(), k))
+        if record:
+            record()
+        t += 1
+        if terminated or truncated:
+            break
+    out.subs, out.rewards = np.array(chosen, np.int64), np.array(rewards)
+    return out
+
+
+def _with_strip(frame: np.ndarray, k: int) -> np.ndarray:
+    frame = np.array(frame, dtype=np.uint8, copy=True)
+    frame[:_STRIP] = SUB_COLORS[k % len(SUB_COLORS)]
+    return frame
+
+
+def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 20.0) -> Path:
+    """Write frames as a GIF or an MP4 (by the suffix); MP4 needs imageio-ffmpeg."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in VIDEO_SUFFIXES:
+        raise ValueError(f"video file must end in one of {', '.join(VIDEO_SUFFIXES)}, got {path.name!r}")
+    if not frames:
+        raise ValueError("no frames to write")
+    try:
+        import imageio.v2 as imageio
+    except ImportError as exc:
+        raise ValueError("writing a video needs imageio: pip install imageio (and imageio-ffmpeg for .mp4)") from exc
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial" + path.suffix)  # an interrupted write never leaves a broken file
+    if suffix == ".gif":
+        imageio.mimsave(tmp, [np.asarray(f, np.uint8) for f in frames], duration=1000.0 / fps, loop=0)
+    else:
+        try:
+            writer = imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=1, quality=7)
+        except (ImportError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"writing {path.name} needs ffmpeg: pip install imageio-ffmpeg, or write a .gif "
+                             f"({exc})") from exc
+        with writer:
+            for f in frames:
+                writer.append_data(np.asarray(f, np.uint8))
+    tmp.replace(path)
+    return path
+
+
+def movement_field(tracks: list[np.ndarray], shape: tuple[int, int], bins: int) -> tuple[np.ndarray, ...]:
+    """Mean step (d_row, d_col) per patch of a ``bins`` x ``bins`` grid over an image of ``shape``.
+
+    ``tracks`` are (T+1, 2) pixel positions; a step counts in the patch it starts in. Returns patch
+    centres (rows, cols), mean steps (d_rows, d_cols) and step counts, each (bins, bins).
+    """
+    height, width = shape
+    sums = np.zeros((bins, bins, 2))
+    counts = np.zeros((bins, bins))
+    for track in tracks:
+        track = np.asarray(track, float)
+        if len(track) < 2:
+            continue
+        start, step = track[:-1], np.diff(track, axis=0)
+        r = np.clip((start[:, 0] / height * bins).astype(int), 0, bins - 1)
+        c = np.clip((start[:, 1] / width * bins).astype(int), 0, bins - 1)
+        np.add.at(sums, (r, c), step)
+        np.add.at(counts, (r, c), 1)
+    mean = np.where(counts[..., None] > 0, sums / np.maximum(counts, 1)[..., None], 0.0)
+    centres_r = (np.arange(bins) + 0.5) * height / bins
+    centres_c = (np.arange(bins) + 0.5) * width / bins
+    rows, cols = np.meshgrid(centres_r, centres_c, indexing="ij")
+    return rows, cols, mean[..., 0], mean[..., 1], counts
+
+
+def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, episodes: int = 8, seed: int = 0,
+                     max_steps: int | None = None, bins: int = 13, task: Task = None) -> Path:
+    """One panel per sub-policy: arrows of its mean movement over ``episodes`` forced episodes on the world.
+
+    All episodes start from the same reset (``seed``), the world drawn underneath; they differ by the
+    sub-policies' own sampling. Needs a 2D task whose env says where its agent is drawn (``env.unwrapped.agent_pixel``).
+    """
+    env = tasks.make_env(render_mode="rgb_array")
+    try:
+        if not hasattr(env.unwrapped, "agent_pixel"):
+            raise ValueError(f"task {tasks.name!r} has no agent_pixel on its env: the movement picture is for the "
+                             "2D tasks; write a video instead (--out FILE.gif or .mp4)")
+        task = tasks.sample(np.random.default_rng(seed)) if task is None else task
+        panels = []
+        for k in range(len(subs)):  # every episode in the same world (one env seed): the policy's sampling varies
+            tracks = [episode(env, subs, 1, task, sub=k, seed=seed, max_steps=max_steps, render=False,
+                              position="agent_pixel").positions for _ in range(episodes)]
+            panels.append(tracks)
+        env.reset(seed=seed, options={"task": task})
+        background = env.render()
+    finally:
+        env.close()
+    return _draw_movement(background, panels, Path(path), bins, f"{tasks.name}, task {tasks.describe(task)}")
+
+
+def _draw_movement(background: np.ndarray, panels: list[list[np.ndarray]], path: Path, bins: int,
+                   title: str) -> Path:
+    if path.suffix.lower() not in PICTURE_SUFFIXES:
+        raise ValueError(f"picture file must end in one of {', '.join(PICTURE_SUFFIXES)}, got {path.name!r}")
+    from mlsh_core.plots import _pyplot
+
+    plt = _pyplot()
+    if plt is None:
+        raise ValueError("drawing the picture needs matplotlib: pip install matplotlib")
+    height, width = background.shape[:2]
+    fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), squeeze=False)
+    for k, (ax, tracks) in enumerate(zip(axes[0], panels)):
+        ax.imshow(background, alpha=0.45)
+        color = SUB_COLORS[k % len(SUB_COLORS)] / 255.0
+        for track in tracks:  # faint trajectories under the arrows
+            track = np.asarray(track)
+            ax.plot(track[:, 1], track[:, 0], color=color, alpha=0.3, lw=1.0)
+        rows, cols, dr, dc, counts = movement_field(tracks, (height, width), bins)
+        seen = counts > 0
+        norm = np.hypot(dr, dc)
+        scale = np.where(norm > 0, 1.0 / np.maximum(norm, 1e-9), 0.0) * (0.4 * min(height, width) / bins)
+        ax.quiver(cols[seen], rows[seen], (dc * scale)[seen], (-dr * scale)[seen], color=color, angles="xy",
+                  scale_units="xy", scale=1.0, width=0.012)
+        ax.set_title(f"sub-policy {k}")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".partial" + path.suffix)
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def displacements(env: Any, subs: list, macro_duration: int, task: Task, master: Any = None, *, episodes: int = 4,
+                  seed: int = 0, position: str = "agent_xy", master_env_id: int = 0) -> dict[int, np.ndarray]:
+    """Displacement of the agent over each macro step, grouped by the sub-policy that acted in it.
+
+    With a master, it chooses (``episodes`` episodes); without one, each sub-policy in turn is forced
+    for ``episodes`` whole episodes. Returns k -> (macro steps, dim): the mean row is the direction
+    that sub-policy moves the agent in one macro step.
+    """
+    rng = np.random.default_rng(seed)
+    out: dict[int, list[np.ndarray]] = {k: [] for k in range(len(subs))}
+    plays = [None] * episodes if master is not None else [k for k in range(len(subs)) for _ in range(episodes)]
+    for forced in plays:
+        ep = episode(env, subs, macro_duration, task, master=master, master_env_id=master_env_id, sub=forced,
+                     seed=int(rng.integers(2**31)), render=False, position=position)
+        pos = np.asarray(ep.positions)
+        for start in range(0, len(ep.subs), macro_duration):
+            stop = min(start + macro_duration, len(ep.subs))
+            out[int(ep.subs[start])].append(pos[stop] - pos[start])
+    return {k: np.array(v).reshape(len(v), -1) for k, v in out.items()}

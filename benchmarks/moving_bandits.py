@@ -108,6 +108,8 @@ def main() -> None:
     p.add_argument("--total-steps", type=int, default=2_000_000)
     p.add_argument("--warmup", type=int, default=9)
     p.add_argument("--groups", type=int, default=8)
+    p.add_argument("--master", default="ppo-torch", help="learner of the masters (e.g. ppo-jax)")
+    p.add_argument("--sub", default="ppo-torch", help="learner of the sub-policies (e.g. ppo-jax)")
     p.add_argument("--master-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--sub-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--no-stagger", action="store_true")
@@ -117,11 +119,13 @@ def main() -> None:
     a = p.parse_args()
     from mlsh_core.cli import _key_values
 
-    opts = dict(task="moving_bandits", total_steps=a.total_steps, warmup=a.warmup, groups=a.groups,
+    opts = dict(task="moving_bandits", master=a.master, sub=a.sub, total_steps=a.total_steps, warmup=a.warmup, groups=a.groups,
                 stagger=not a.no_stagger, random_choice_prob=a.random_choice_prob, master_opts=_key_values(a.master_opt, "--master-opt"),
                 sub_opts=_key_values(a.sub_opt, "--sub-opt"))
     with mp.get_context("spawn").Pool(a.jobs) as pool:
         rows = pool.map(run_seed, [(s, opts, not a.skip_baselines) for s in a.seeds])
+        pool.close()  # let the workers exit on their own (terminate() at the end of `with` broke their pipes)
+        pool.join()
     print(f"Moving Bandits, MLSH: {json.dumps({k: v for k, v in opts.items() if k != 'task'})}")
     print(f"eval: {EVAL_TASKS} unseen tasks, fresh master {EVAL_ITERS} iterations, φ frozen; "
           "returns as a fraction of the oracle")

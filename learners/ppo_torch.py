@@ -38,6 +38,10 @@ from mlsh_core.views import View, gae
 
 ADV_NORM_MODES = ("batch", "minibatch", "none")
 _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is faster (see stack_mlps_numpy)
+# |log ratio| bound before exp: a randomly replaced master choice can have log-prob ~ -100 under a committed
+# master; once the update raises it by > 88, exp overflows float32 and the clipped loss of a negative
+# advantage is inf. Such rows are clipped anyway; the bound changes nothing for |log ratio| < 20.
+LOG_RATIO_BOUND = 20.0
 
 
 class PPOTorch(Learner):
@@ -245,9 +249,8 @@ class PPOTorch(Learner):
         losses: list[torch.Tensor] = []
         ratios: list[torch.Tensor] = []
         log_ratios: list[torch.Tensor] = []
-        for _ in range(int(cfg["epochs"])):
+        for permutation in self._epoch_permutations(n):
             # One gather per epoch; the minibatches are then contiguous slices (cheaper than indexing each).
-            permutation = torch.randperm(n, generator=self._shuffle)
             epoch_obs, epoch_actions, epoch_rows = obs[permutation], actions[permutation], per_row[permutation]
             for start, stop in zip(bounds[:-1], bounds[1:]):
                 # (mb, 1) columns throughout the step: no squeeze views in the graph
@@ -257,7 +260,7 @@ class PPOTorch(Learner):
                 mb_obs = epoch_obs[start:stop]
                 log_prob, entropy = self._log_prob_entropy(mb_obs, epoch_actions[start:stop], bool(ent_coef),
                                                            keepdim=True)
-                log_ratio = log_prob - mb_old_log_prob
+                log_ratio = (log_prob - mb_old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
                 ratio = log_ratio.exp()
                 neg_adv = -mb_adv
                 policy_loss = torch.max(neg_adv * ratio, neg_adv * ratio.clamp(1 - clip, 1 + clip)).mean()
@@ -299,6 +302,10 @@ class PPOTorch(Learner):
         explained = float("nan") if var_returns == 0 else 1.0 - float(np.var(returns - values)) / var_returns
         return {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy, "approx_kl": approx_kl,
                 "clip_fraction": clip_fraction, "explained_variance": explained}
+
+    def _epoch_permutations(self, n: int) -> list[torch.Tensor]:
+        """Each epoch's row order (a seam: tests/test_ppo_jax.py gives both backends the same orders)."""
+        return [torch.randperm(n, generator=self._shuffle) for _ in range(int(self.config["epochs"]))]
 
     def _num_minibatches(self, n: int) -> int:
         size = int(self.config["minibatch_size"])
@@ -350,15 +357,37 @@ class PPOTorch(Learner):
         """Restore what ``state()`` returned; afterwards act and update continue exactly as the original's.
 
         Adam's ``lr`` and ``eps`` come from this learner's config, not the saved state, so a resumed run
-        can change them.
+        can change them. A ppo-jax state of the same architecture loads too (parameters, Adam moments and
+        step, statistics, acting RNG; the minibatch order continues from this learner's own stream).
         """
         self.load_parameters(state["parameters"])
-        optimizer_state_from_numpy(self.optimizer, state["optimizer"])
+        optimizer = state["optimizer"]
+        if "param_groups" not in optimizer:  # a ppo-jax state: Adam step and moments keyed by parameter name
+            optimizer = self._torch_adam_state(optimizer)
+        if optimizer is not None:
+            optimizer_state_from_numpy(self.optimizer, optimizer)
         for group in self.optimizer.param_groups:
             group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
         self.obs_rms.load_state(state["obs_rms"])
         self._rng.bit_generator.state = copy.deepcopy(dict(state["numpy_rng"]))
-        generator_state_from_numpy(self._shuffle, state["torch_rng"])
+        if "torch_rng" in state:  # a ppo-jax state has none: the minibatch order continues from our own stream
+            generator_state_from_numpy(self._shuffle, state["torch_rng"])
+
+    def _torch_adam_state(self, named: Mapping[str, Any]) -> dict[str, Any] | None:
+        """ppo-jax's Adam state ({"step", "exp_avg": {name: m}, "exp_avg_sq": {name: v}}) in torch's layout."""
+        step = int(np.asarray(named["step"]))
+        if step == 0:
+            return None  # never stepped: the fresh optimizer is the same
+        names = list(self.parameters())
+        if set(named["exp_avg"]) != set(names):
+            raise ValueError(f"the optimizer state is for parameters {sorted(named['exp_avg'])}, this learner has "
+                             f"{sorted(names)}")
+        current = optimizer_state_to_numpy(self.optimizer)
+        return {"state": {str(i): {"step": np.array(float(step), np.float32),
+                                   "exp_avg": np.asarray(named["exp_avg"][k], np.float32),
+                                   "exp_avg_sq": np.asarray(named["exp_avg_sq"][k], np.float32)}
+                          for i, k in enumerate(names)},
+                "param_groups": current["param_groups"]}
 
 
 def _check_finite(view: View) -> None:

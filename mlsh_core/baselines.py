@@ -46,6 +46,38 @@ class FixedChoice(Learner):
         pass
 
 
+class RandomChoice(Learner):
+    """A master that picks a uniformly random sub-policy at every macro step and learns nothing.
+
+    The floor a learned master must beat: it scores the sub-policies without any task knowledge.
+    Its own RNG is seeded from ``seed``, so a run stays deterministic.
+    """
+
+    spec = LearnerSpec("random-choice", ("master",), (gym.spaces.Discrete,), "a uniformly random sub-policy")
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._rng = np.random.default_rng(self.seed)
+
+    def act(self, obs, env_ids, training):
+        return self._rng.integers(int(self.action_space.n), size=obs.shape[0]).astype(np.int64), {}
+
+    def update(self, view):
+        return {}
+
+    def parameters(self):
+        return {}
+
+    def load_parameters(self, params):
+        pass
+
+    def state(self):
+        return {"rng": self._rng.bit_generator.state}
+
+    def load_state(self, state):
+        self._rng.bit_generator.state = state["rng"]
+
+
 class FlatPolicy:
     """One learner acting every step, trained on tasks drawn by ``next_task`` (one per group-iteration)."""
 

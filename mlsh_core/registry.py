@@ -15,6 +15,9 @@ from typing import Any
 BUILTIN = {
     "mlsh.learners": {
         "ppo-torch": "learners.ppo_torch:PPOTorch",
+        "dqn": "learners.dqn:DQN",
+        "es": "learners.es:ES",
+        "ppo-jax": "learners.ppo_jax:PPOJax",
     },
     "mlsh.tasks": {
         "moving_bandits": "envs.moving_bandits:MovingBanditsTasks",
@@ -22,9 +25,6 @@ BUILTIN = {
         "four_rooms": "envs.four_rooms:FourRoomsTasks",
     },
 }
-# Names the project documents but whose learner is not written yet: answered with "not installed".
-PLANNED = {"mlsh.learners": {"ppo-jax": "jax", "dqn": "torch", "es": "numpy"}}
-
 
 class UnknownNameError(LookupError):
     pass
@@ -43,7 +43,17 @@ def available(group: str) -> dict[str, str]:
                               f"ignoring {ep.value}", stacklevel=2)
             continue
         found[ep.name], origin[ep.name] = ep.value, dist
+    _ORIGINS[group] = origin
     return found
+
+
+_ORIGINS: dict[str, dict[str, str]] = {}  # group -> name -> the distribution that registered it (by available)
+
+
+def origin(group: str, name: str) -> str:
+    """The distribution that provides ``name`` ("mlsh (built-in)" for the built-ins), for messages."""
+    available(group)
+    return _ORIGINS.get(group, {}).get(name, "an unknown distribution")
 
 
 def load(group: str, name: str) -> Any:
@@ -51,9 +61,6 @@ def load(group: str, name: str) -> Any:
     names = available(group)
     kind = group.split(".")[-1][:-1]
     if name not in names:
-        if name in PLANNED.get(group, {}):
-            raise UnknownNameError(f"{kind} {name!r} is not installed yet (no plugin provides it); "
-                                   f"installed {kind}s: {', '.join(sorted(names))}")
         raise UnknownNameError(f"unknown {kind} {name!r}; valid: {', '.join(sorted(names))}")
     module, _, attr = names[name].partition(":")
     try:
@@ -82,7 +89,8 @@ def describe(group: str) -> list[tuple[str, str, str]]:
             load(group, name)
             status = "ok"
         except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the listing
-            warnings.warn(f"{group} {name!r} ({target}) failed to load: {exc}", stacklevel=2)
+            warnings.warn(f"{group} {name!r} ({target}, from {origin(group, name)}) failed to load: {exc}",
+                          stacklevel=2)
             status = f"failed: {exc}"
         rows.append((name, target, status))
     return rows

@@ -63,7 +63,7 @@ def test_list_shows_learners_and_tasks():
 @pytest.mark.parametrize("args, message", [
     (["--task", "nope"], "unknown task 'nope'; valid:"),
     (["--task", "moving_bandits", "--master", "nope"], "unknown learner 'nope'; valid:"),
-    (["--master", "dqn", "--sub", "es", "--task", "four_rooms"], "'dqn' is not installed"),
+    (["--task", "moving_bandits", "--master", "es"], "learner 'es' cannot be the master"),
     (["--task", "moving_bandits", "--macro-duration", "0"], "macro_duration must be a positive integer"),
     (["--task", "moving_bandits", "--num-subs", "-1"], "num_subs must be a positive integer"),
     (["--task", "moving_bandits", "--warmup", "0"], "warmup must be a positive integer"),

@@ -57,8 +57,14 @@ def test_bad_settings_name_the_setting():
             MetaTrainer(_cfg(**{field: 0}))
     with pytest.raises(registry.UnknownNameError, match="valid: .*count"):
         MetaTrainer(_cfg(task="nope"))
-    with pytest.raises(registry.UnknownNameError, match="not installed"):
-        MetaTrainer(_cfg(master="dqn"))
+    registry.BUILTIN["mlsh.learners"]["no-backend"] = "no_such_backend.learner:Learner"
+    registry.available.cache_clear()
+    try:
+        with pytest.raises(registry.UnknownNameError, match="'no-backend' .* cannot be imported.*extra installed"):
+            MetaTrainer(_cfg(master="no-backend"))
+    finally:
+        del registry.BUILTIN["mlsh.learners"]["no-backend"]
+        registry.available.cache_clear()
 
 
 def test_role_and_action_space_are_checked_before_training(monkeypatch):

@@ -1,0 +1,326 @@
+"""What any JAX learner needs: networks, distributions, explicit PRNG keys, optax, state as numpy.
+
+Arrays cross module boundaries as numpy (STYLE.md); jax arrays live only inside a learner. Parameters
+are a flat ``{name: array}`` dict with the names and layouts of the torch backend's ``state_dict``
+(``"policy.0.weight"`` of shape (out, in), ``"policy.0.bias"``, ...), so parameters and checkpoints
+move between backends unchanged. Everything random takes an explicit ``numpy.random.Generator``
+(what a PPO learner samples is sampled on the host; a learner that samples under jit would pass
+``jax.random`` keys); nothing global is used or changed (no x64, no global RNG).
+
+JAX runs on the CPU unless the user chose otherwise (``JAX_PLATFORMS`` is only set if unset): the
+networks are tiny and the rollout is numpy, so a GPU would only add transfers.
+
+The numpy pieces (the acting forward, sampling, running observation statistics) repeat the torch
+backend's on purpose: that module imports torch, and a jax learner must work where torch is absent.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import math  # noqa: E402
+from typing import Any, Callable, Mapping, Sequence  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optax  # noqa: E402
+
+__all__ = [
+    "RunningMeanStd", "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
+    "categorical_sample_numpy", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
+    "diag_gaussian_sample_numpy", "init_optimizer_state", "linear_names", "make_optimizer", "mlp_apply", "mlp_init",
+    "numpy_layers", "numpy_mlp_forward", "orthogonal", "params_from_numpy", "params_to_numpy", "stack_mlps_numpy",
+    "torch_clip_by_global_norm",
+]
+
+Params = dict[str, jax.Array]  # torch names and layouts: "<net>.<i>.weight" (out, in), "<net>.<i>.bias" (out,)
+NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per layer
+
+
+# ---------------------------------------------------------------------------------------------- threads
+
+_EIGEN_SINGLE = "--xla_cpu_multi_thread_eigen=false"
+
+
+def configure_threads(num_threads: int = 1) -> bool:
+    """``num_threads == 1``: ask XLA for single-threaded CPU kernels; returns whether it took effect.
+
+    XLA reads its flags once, when its CPU backend starts (the first jax computation in the process),
+    and cannot change them afterwards, so this works only before that (the first learner built).
+    ``num_threads != 1`` leaves XLA's default (its own thread pool over all cores). One thread is the
+    default for the same reason as torch's: the networks are tiny, and the env stepping in the same
+    process needs the other core.
+    """
+    if num_threads != 1:
+        return False
+    try:
+        from jax._src import xla_bridge
+        started = xla_bridge.backends_are_initialized()
+    except (ImportError, AttributeError):  # a jax without this private helper: leave XLA alone
+        return False
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _EIGEN_SINGLE in flags:
+        return True
+    if started:
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {_EIGEN_SINGLE}".strip()
+    return True
+
+
+# ---------------------------------------------------------------------------------------------- RNG
+
+def derive_seeds(seed: int, n: int) -> list[int]:
+    """``n`` independent 63-bit seeds from one (the torch backend's derivation, so the streams match)."""
+    states = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint64)
+    return [int(s >> np.uint64(1)) for s in states]
+
+
+# ---------------------------------------------------------------------------------------------- networks
+
+def linear_names(prefix: str, depth: int) -> list[tuple[str, str]]:
+    """(weight, bias) names of an MLP's linear layers as torch's ``nn.Sequential`` numbers them (0, 2, 4, ...:
+    the activations take the odd indices)."""
+    return [(f"{prefix}.{2 * i}.weight", f"{prefix}.{2 * i}.bias") for i in range(depth)]
+
+
+def orthogonal(rng: np.random.Generator, shape: tuple[int, int], gain: float) -> np.ndarray:
+    """An orthogonal (out, in) float32 matrix times ``gain``, by torch's algorithm (QR of a Gaussian, signs
+    fixed). In numpy: built once per learner, and eager jax ops would compile one by one (seconds)."""
+    rows, cols = shape
+    q, r = np.linalg.qr(rng.standard_normal((max(rows, cols), min(rows, cols))))
+    q = q * np.sign(np.diagonal(r))
+    return np.ascontiguousarray((q if rows >= cols else q.T) * gain, dtype=np.float32)
+
+
+def mlp_init(rng: np.random.Generator, sizes: Sequence[int], prefix: str, out_gain: float = 1.0,
+             hidden_gain: float = math.sqrt(2.0)) -> dict[str, np.ndarray]:
+    """Orthogonal weights (``out_gain`` on the last layer: 0.01 keeps a policy near uniform), zero biases,
+    as numpy arrays under torch's names."""
+    if len(sizes) < 2:
+        raise ValueError(f"an MLP needs at least input and output sizes, got {list(sizes)}")
+    names = linear_names(prefix, len(sizes) - 1)
+    params = {}
+    for i, ((w_name, b_name), n_in, n_out) in enumerate(zip(names, sizes[:-1], sizes[1:])):
+        params[w_name] = orthogonal(rng, (int(n_out), int(n_in)), out_gain if i == len(names) - 1 else hidden_gain)
+        params[b_name] = np.zeros(int(n_out), np.float32)
+    return params
+
+
+def mlp_apply(params: Mapping[str, jax.Array], prefix: str, depth: int, x: jax.Array,
+              activation: Callable[[jax.Array], jax.Array] = jnp.tanh) -> jax.Array:
+    """The forward of an MLP stored under ``prefix`` (``x @ W.T + b``, tanh between layers), traceable."""
+    names = linear_names(prefix, depth)
+    for w, b in names[:-1]:
+        x = activation(x @ params[w].T + params[b])
+    w, b = names[-1]
+    return x @ params[w].T + params[b]
+
+
+def numpy_layers(params: Mapping[str, np.ndarray], prefix: str, depth: int) -> NumpyLayers:
+    """An MLP's layers as float32 (W.T, b) pairs for ``numpy_mlp_forward``."""
+    return [(np.ascontiguousarray(np.asarray(params[w], np.float32).T), np.asarray(params[b], np.float32))
+            for w, b in linear_names(prefix, depth)]
+
+
+def numpy_mlp_forward(layers: NumpyLayers, x: np.ndarray, activation: Callable[[np.ndarray], np.ndarray] = np.tanh
+                      ) -> np.ndarray:
+    """Forward in numpy: ~5 µs on a few rows, against ~40 µs for dispatching a jitted call."""
+    *hidden, (w_out, b_out) = layers
+    for w, b in hidden:
+        x = x @ w
+        x += b
+        x = activation(x)
+    x = x @ w_out
+    x += b_out
+    return x
+
+
+def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
+    """Two same-depth MLPs on one input as one (first layers side by side, then block-diagonal):
+    output ``[out_a, out_b]``, half the numpy calls; worth it up to ~16 rows."""
+    if len(a) != len(b):
+        raise ValueError(f"cannot stack MLPs of depths {len(a)} and {len(b)}")
+    (wa, ba), (wb, bb) = a[0], b[0]
+    layers = [(np.ascontiguousarray(np.concatenate([wa, wb], axis=1)), np.concatenate([ba, bb]))]
+    for (wa, ba), (wb, bb) in zip(a[1:], b[1:]):
+        w = np.zeros((wa.shape[0] + wb.shape[0], wa.shape[1] + wb.shape[1]), dtype=np.float32)
+        w[:wa.shape[0], :wa.shape[1]], w[wa.shape[0]:, wa.shape[1]:] = wa, wb
+        layers.append((w, np.concatenate([ba, bb])))
+    return layers
+
+
+def params_to_numpy(params: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """Copied float32 numpy arrays, in the given (torch) order."""
+    return {k: np.array(v, dtype=np.float32) for k, v in params.items()}
+
+
+def params_from_numpy(own: Mapping[str, Any], given: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """``given`` checked against ``own`` (the same names and shapes) and copied as float32, in ``own``'s order."""
+    if set(given) != set(own):
+        raise ValueError(f"parameters do not match this learner: missing {sorted(set(own) - set(given))}, "
+                         f"unexpected {sorted(set(given) - set(own))}")
+    out = {}
+    for k, target in own.items():
+        value = np.asarray(given[k])
+        if value.shape != tuple(np.shape(target)):
+            raise ValueError(f"parameter {k!r} has shape {value.shape}, expected {tuple(np.shape(target))}")
+        out[k] = np.array(value, dtype=np.float32)
+    return out
+
+
+def bucket(n: int, per_octave: int = 8) -> int:
+    """The smallest size >= n on a grid of ``per_octave`` sizes per octave (a power of 2; exact up to
+    2 * per_octave).
+
+    Jitted functions compile once per input shape; padding to these sizes (with masks) keeps the
+    number of shapes logarithmic in the largest batch, with at most 1 / per_octave of padding.
+    """
+    if per_octave < 1 or per_octave & (per_octave - 1):
+        raise ValueError(f"per_octave must be a power of 2, got {per_octave}")
+    if n <= 2 * per_octave:
+        return max(int(n), 1)
+    step = 1 << ((int(n) - 1).bit_length() - per_octave.bit_length())
+    return -(-int(n) // step) * step
+
+
+# ---------------------------------------------------------------------------------------------- distributions
+
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def categorical_log_prob_entropy(logits: jax.Array, actions: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """log π(a) and the entropy of a categorical from its logits (one log-softmax), per row."""
+    log_p = jax.nn.log_softmax(logits, axis=-1)
+    log_prob = jnp.take_along_axis(log_p, actions[:, None], axis=-1)[:, 0]
+    entropy = -(jnp.exp(log_p) * log_p).sum(-1)
+    return log_prob, entropy
+
+
+def diag_gaussian_log_prob_entropy(mean: jax.Array, log_std: jax.Array, actions: jax.Array
+                                   ) -> tuple[jax.Array, jax.Array]:
+    """log π(a) and the entropy of a diagonal Gaussian, summed over the action dimensions, per row."""
+    z = (actions - mean) * jnp.exp(-log_std)
+    log_prob = (-0.5 * jnp.square(z) - log_std - _HALF_LOG_2PI).sum(-1)
+    entropy = jnp.broadcast_to((0.5 + _HALF_LOG_2PI + log_std).sum(), log_prob.shape)
+    return log_prob, entropy
+
+
+def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One int64 sample per row by inverse CDF from one uniform per row (the torch backend's draws)."""
+    cdf = np.exp(logits - logits.max(axis=-1, keepdims=True)).cumsum(axis=-1)
+    u = rng.random(logits.shape[0])[:, None] * cdf[:, -1:]
+    return np.minimum((cdf <= u).sum(axis=-1, dtype=np.int64), logits.shape[-1] - 1)
+
+
+def diag_gaussian_sample_numpy(mean: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """mean + std * ε with ε ~ N(0, I) from ``rng``, float32, unclipped."""
+    return (mean + std * rng.standard_normal(mean.shape, dtype=np.float32)).astype(np.float32, copy=False)
+
+
+# ---------------------------------------------------------------------------------------------- optimisation
+
+def torch_clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
+    """Scale the gradients by min(1, max_norm / (norm + 1e-6)), as ``torch.nn.utils.clip_grad_norm_`` does.
+
+    optax's ``clip_by_global_norm`` divides by the norm itself (no 1e-6) and only above the threshold;
+    this keeps the two backends' updates equal to float32 rounding. ``max_norm <= 0``: no clipping.
+    """
+    def update(updates: Any, state: optax.EmptyState, params: Any = None) -> tuple[Any, optax.EmptyState]:
+        if max_norm <= 0:
+            return updates, state
+        norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(updates)))
+        coef = jnp.minimum(max_norm / (norm + 1e-6), 1.0)
+        return jax.tree.map(lambda g: g * coef, updates), state
+
+    return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
+
+
+def make_optimizer(lr: float, eps: float, max_grad_norm: float) -> optax.GradientTransformation:
+    """Gradient-norm clip then Adam, the torch learner's optimizer.
+
+    torch's Adam divides by sqrt(v̂) + eps, and so does optax's ``scale_by_adam`` with ``eps_root=0``
+    (its default): the same update up to float rounding.
+    """
+    return optax.chain(torch_clip_by_global_norm(float(max_grad_norm)),
+                       optax.scale_by_adam(b1=0.9, b2=0.999, eps=float(eps), eps_root=0.0),
+                       optax.scale_by_learning_rate(float(lr)))
+
+
+def init_optimizer_state(optimizer: optax.GradientTransformation, params: Any) -> Any:
+    """``optimizer.init(params)`` without compiling: the structure by tracing, the zeros from numpy.
+
+    Eagerly, optax's init compiles one op per parameter shape; Adam's state starts as all zeros.
+    """
+    shapes = jax.eval_shape(optimizer.init, params)
+    return jax.tree.map(lambda s: jnp.asarray(np.zeros(s.shape, s.dtype)), shapes)
+
+
+def _adam_state(state: Any) -> optax.ScaleByAdamState:
+    found = [s for s in state if isinstance(s, optax.ScaleByAdamState)]
+    if len(found) != 1:
+        raise ValueError("the optimizer state has no single ScaleByAdamState (not a make_optimizer state)")
+    return found[0]
+
+
+def adam_state_to_numpy(state: Any) -> dict[str, Any]:
+    """``make_optimizer``'s state as {"step": int, "exp_avg": {name: array}, "exp_avg_sq": {name: array}}."""
+    adam = _adam_state(state)
+    return {"step": int(adam.count), "exp_avg": params_to_numpy(adam.mu), "exp_avg_sq": params_to_numpy(adam.nu)}
+
+
+def adam_state_from_numpy(template: Any, moments: Mapping[str, Any]) -> Any:
+    """The ``template`` state (from ``optimizer.init``) with the step count and moments of ``moments``."""
+    adam = _adam_state(template)
+    mu, nu = params_from_numpy(adam.mu, moments["exp_avg"]), params_from_numpy(adam.nu, moments["exp_avg_sq"])
+    new = optax.ScaleByAdamState(count=jnp.asarray(int(moments["step"]), dtype=adam.count.dtype),
+                                 mu={k: jnp.asarray(v) for k, v in mu.items()},
+                                 nu={k: jnp.asarray(v) for k, v in nu.items()})
+    return tuple(new if isinstance(s, optax.ScaleByAdamState) else s for s in template)
+
+
+# ---------------------------------------------------------------------------------------------- observation statistics
+
+class RunningMeanStd:
+    """Running mean and variance of observations (parallel update of Chan et al.), normalising to ±clip.
+
+    The torch backend's statistics, number for number (a checkpoint's ``obs_rms`` loads into either).
+    """
+
+    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-4) -> None:
+        self.mean = np.zeros(shape, dtype=np.float64)
+        self.var = np.ones(shape, dtype=np.float64)
+        self.count = float(epsilon)  # a pseudo-count keeps the first update from dividing by zero
+        self._refresh()
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape((-1,) + self.mean.shape)
+        if x.shape[0] == 0:
+            return
+        batch_mean, batch_var, batch_count = x.mean(axis=0), x.var(axis=0), float(x.shape[0])
+        delta = batch_mean - self.mean
+        total = self.count + batch_count
+        self.mean = self.mean + delta * (batch_count / total)
+        m2 = self.var * self.count + batch_var * batch_count + delta ** 2 * (self.count * batch_count / total)
+        self.var = m2 / total
+        self.count = total
+        self._refresh()
+
+    def normalize(self, x: np.ndarray, clip: float) -> np.ndarray:
+        x = (np.asarray(x, dtype=np.float32) - self._mean32) * self._inv_std32
+        np.maximum(x, -clip, out=x)  # not np.clip: its dispatch costs more than the work on a few rows
+        return np.minimum(x, clip, out=x)
+
+    def state(self) -> dict[str, Any]:
+        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": self.count}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        self.mean = np.array(state["mean"], dtype=np.float64).reshape(self.mean.shape)
+        self.var = np.array(state["var"], dtype=np.float64).reshape(self.var.shape)
+        self.count = float(state["count"])
+        self._refresh()
+
+    def _refresh(self) -> None:
+        self._mean32 = self.mean.astype(np.float32)
+        self._inv_std32 = (1.0 / np.sqrt(self.var + 1e-8)).astype(np.float32)

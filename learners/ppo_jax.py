@@ -1,0 +1,458 @@
+"""PPO in JAX (clipped surrogate, GAE, clipped value loss) for either level: the ppo-torch algorithm.
+
+The same config keys, defaults and semantics as ``ppo-torch`` (learners/ppo_torch.py; nothing is
+imported from it, so this learner works without torch), the same parameter names and layouts
+(``policy.0.weight`` of shape (out, in), ..., ``log_std`` for Box), so parameters and checkpoints move
+between the two. From the same parameters, batch and minibatch order both give the same update to
+float32 rounding (tests/test_ppo_jax.py).
+
+What is jitted, and why the rest is not:
+- the whole update (all epochs and minibatches: a ``lax.scan`` of clip + Adam steps) is one call;
+- the pre-update pass (log-probs of the executed actions, values, next values) is one call;
+- acting on many rows is one call; on up to ``_NUMPY_MAX_ROWS`` rows a numpy forward of the same
+  weights is faster than dispatching a jitted call (measured: benchmarks/ppo_update.py), so acting
+  on a handful of envs per step stays numpy, as in ppo-torch;
+- GAE runs on the host with the reference ``mlsh_core.gae`` (microseconds next to the update), and the
+  rollout stays numpy (pymunk and MuJoCo cannot run under jit).
+
+A view's size changes every iteration (a sub-policy sees the rows where it was active). jit compiles
+once per shape, so every array is padded to a size of ``bucket`` (for acting eight sizes per octave,
+<= 12.5% padding; for the update, whose compile takes seconds, two per octave, <= 50%) and the padding
+is masked out: the masked means equal ppo-torch's means over the real rows. The minibatch partition
+is ppo-torch's exactly: each epoch's permutation split into round(n / minibatch_size) (or
+num_minibatches) near-equal contiguous chunks at ``np.linspace`` bounds. The jitted functions
+live at module level with the hyperparameters as a static argument, so the many short-lived masters
+(one per task) share one compiled update.
+
+Randomness: nothing random runs under jit, so every stream is a numpy Generator seeded from the
+learner's seed (initial weights, acting samples, minibatch permutations), ppo-torch's derivation;
+the acting and permutation streams are in ``state()``. Acting draws exactly what ppo-torch draws.
+"""
+from __future__ import annotations
+
+import collections
+import copy
+import functools
+from typing import Any, Mapping, NamedTuple
+
+import gymnasium as gym
+import numpy as np
+
+from backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state_to_numpy, bucket,
+                          categorical_log_prob_entropy, categorical_sample_numpy, configure_threads, derive_seeds,
+                          diag_gaussian_log_prob_entropy, diag_gaussian_sample_numpy, init_optimizer_state,
+                          make_optimizer, mlp_apply, mlp_init, numpy_layers, numpy_mlp_forward, params_from_numpy,
+                          params_to_numpy, stack_mlps_numpy)
+from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
+from mlsh_core.views import View, gae
+
+import jax  # noqa: E402  (after backends.jax, which picks the CPU platform unless the user chose one)
+import jax.numpy as jnp  # noqa: E402
+import optax  # noqa: E402
+
+ADV_NORM_MODES = ("batch", "minibatch", "none")
+_STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is fastest (as in ppo-torch)
+LOG_RATIO_BOUND = 20.0  # as ppo-torch's: exp of a larger log ratio overflows float32 (a replaced master choice)
+# An update compiles in seconds, an act call in a fraction: the update pads to a coarse grid (<= 50% padding,
+# two shapes per octave of view size; on Moving Bandits the 8-per-octave grid spent 3/4 of the time compiling).
+_UPDATE_PER_OCTAVE = 2
+_NUMPY_MAX_ROWS = 128  # up to here numpy beats a jitted call (measured crossover 128-256 rows); above, jit
+TRACES: collections.Counter = collections.Counter()  # how often each jitted function was traced (= compiled)
+
+
+class _Static(NamedTuple):
+    """The hyperparameters the jitted functions are specialised on (hashable: a static argument)."""
+
+    discrete: bool
+    depth: int  # linear layers per network
+    clip: float
+    vf_coef: float
+    ent_coef: float
+    clip_vloss: bool
+    minibatch_adv_norm: bool
+    lr: float
+    adam_eps: float
+    max_grad_norm: float
+
+
+# ---------------------------------------------------------------------------------------------- jitted functions
+
+def _heads(params: dict, obs: jax.Array, hp: _Static) -> tuple[jax.Array, jax.Array]:
+    return mlp_apply(params, "policy", hp.depth, obs), mlp_apply(params, "value", hp.depth, obs)[:, 0]
+
+
+def _log_prob_entropy(params: dict, head: jax.Array, actions: jax.Array, hp: _Static) -> tuple[jax.Array, jax.Array]:
+    if hp.discrete:
+        return categorical_log_prob_entropy(head, actions)
+    return diag_gaussian_log_prob_entropy(head, params["log_std"], actions)
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _act_forward(params: dict, obs: jax.Array, hp: _Static) -> tuple[jax.Array, jax.Array]:
+    TRACES["act"] += 1
+    return _heads(params, obs, hp)
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _evaluate(params: dict, obs: jax.Array, actions: jax.Array, next_obs: jax.Array, hp: _Static
+              ) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """log π(executed action), V(obs), V(next_obs) under the current parameters: the update's "old" policy."""
+    TRACES["evaluate"] += 1
+    head, values = _heads(params, obs, hp)
+    log_prob, _ = _log_prob_entropy(params, head, actions, hp)
+    return log_prob, values, mlp_apply(params, "value", hp.depth, next_obs)[:, 0]
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _update(params: dict, opt_state: Any, data: dict, rows: jax.Array, mask: jax.Array, hp: _Static):
+    """All epochs and minibatches: one scan step per minibatch (``rows``/``mask`` of shape (steps, size)).
+
+    A step whose mask is empty (padding) changes nothing. A non-finite loss stops the updates there
+    (that step and all later ones change nothing) and is reported, as ppo-torch raises at that step.
+    """
+    TRACES["update"] += 1
+    optimizer = make_optimizer(hp.lr, hp.adam_eps, hp.max_grad_norm)
+
+    def loss_fn(p, mb, m, count):
+        head, new_values = _heads(p, mb["obs"], hp)
+        log_prob, entropy = _log_prob_entropy(p, head, mb["actions"], hp)
+        mean = lambda x: (x * m).sum() / count  # noqa: E731  (the mean over the real rows)
+        adv = mb["advantages"]
+        if hp.minibatch_adv_norm:
+            centred = adv - mean(adv)
+            adv = centred / (jnp.sqrt(mean(jnp.square(centred))) + 1e-8)
+        log_ratio = jnp.clip(log_prob - mb["old_log_prob"], -LOG_RATIO_BOUND, LOG_RATIO_BOUND)
+        ratio = jnp.exp(log_ratio)
+        policy_loss = mean(jnp.maximum(-adv * ratio, -adv * jnp.clip(ratio, 1 - hp.clip, 1 + hp.clip)))
+        errors = jnp.square(new_values - mb["returns"])
+        if hp.clip_vloss:
+            clipped = mb["old_values"] + jnp.clip(new_values - mb["old_values"], -hp.clip, hp.clip)
+            errors = jnp.maximum(errors, jnp.square(clipped - mb["returns"]))
+        value_loss = 0.5 * mean(errors)
+        entropy = mean(entropy)
+        loss = policy_loss + hp.vf_coef * value_loss
+        if hp.ent_coef:
+            loss = loss - hp.ent_coef * entropy
+        kl_sum = (((ratio - 1) - log_ratio) * m).sum()  # the k3 estimator, summed over the real rows
+        clipped_rows = ((jnp.abs(ratio - 1) > hp.clip) * m).sum()
+        return loss, (policy_loss, value_loss, entropy, kl_sum, clipped_rows)
+
+    def step(carry, xs):
+        p, s, failed = carry
+        idx, m = xs
+        count = m.sum()
+        valid = count > 0
+        mb = jax.tree.map(lambda a: a[idx], data)
+        (loss, aux), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb, m, jnp.maximum(count, 1.0))
+        updates, s_new = optimizer.update(grads, s, p)
+        finite = jnp.isfinite(loss)
+        apply = valid & finite & ~failed
+        keep = lambda new, old: jnp.where(apply, new, old)  # noqa: E731
+        p, s = jax.tree.map(keep, optax.apply_updates(p, updates), p), jax.tree.map(keep, s_new, s)
+        bad = valid & ~finite & ~failed
+        return (p, s, failed | bad), (jnp.stack([loss, *aux, count]), valid & ~failed, bad)
+
+    (params, opt_state, _), outs = jax.lax.scan(step, (params, opt_state, jnp.asarray(False)), (rows, mask))
+    return params, opt_state, outs
+
+
+def _pad(x: np.ndarray, size: int) -> np.ndarray:
+    """Rows padded with zeros to ``size`` (zeros stay finite through every function here)."""
+    if x.shape[0] == size:
+        return x
+    out = np.zeros((size,) + x.shape[1:], dtype=x.dtype)
+    out[:x.shape[0]] = x
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- the learner
+
+class PPOJax(Learner):
+    """PPO with separate policy and value MLPs; categorical (Discrete) or diagonal Gaussian (Box) policy."""
+
+    spec = LearnerSpec(name="ppo-jax", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
+                       description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act")
+
+    @classmethod
+    def default_config(cls, role: str) -> dict[str, Any]:
+        """ppo-torch's options and defaults, with the same meaning (see ``PPOTorch.default_config``).
+
+        Except ``num_threads``: 1 (the default) asks XLA for single-threaded CPU kernels, which XLA can
+        only take before its CPU backend starts (the first jax computation in the process); any other
+        value, or a later learner, leaves XLA's threading as it is (``backends.jax.configure_threads``).
+        """
+        if role not in ROLES:
+            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
+        master = role == "master"
+        return {
+            "lr": 0.01 if master else 3e-4,
+            "hidden_sizes": (64, 64),
+            "epochs": 10,
+            "minibatch_size": 64 if master else 0,
+            "num_minibatches": 15,
+            "clip_coef": 0.2,
+            "clip_vloss": True,
+            "ent_coef": 0.0,
+            "vf_coef": 0.5,
+            "max_grad_norm": 0.5,  # <= 0 disables clipping
+            "gamma": 0.99,
+            "lam": 0.98,
+            "adv_norm": "batch",
+            "normalize_obs": not master,
+            "obs_clip": 5.0,
+            "policy_init_gain": 0.01 if master else 1.0,
+            "init_log_std": 0.0,  # Box only: state-independent log-std at the start
+            "adam_eps": 1e-5,
+            "num_threads": 1,
+        }
+
+    def __init__(self, observation_space: gym.Space, action_space: gym.Space, context: LearnerContext,
+                 config: Mapping[str, Any], seed: int) -> None:
+        super().__init__(observation_space, action_space, context, config, seed)
+        cfg = self.config
+        self._check_config(observation_space, action_space)
+        configure_threads(int(cfg["num_threads"]))
+        init_seed, act_seed, shuffle_seed = derive_seeds(seed, 3)
+
+        self._obs_dim = int(np.prod(observation_space.shape))
+        self._discrete = isinstance(action_space, gym.spaces.Discrete)
+        if self._discrete:
+            self._action_start = int(action_space.start)
+            self._num_outputs = int(action_space.n)
+        else:
+            self._action_shape = tuple(action_space.shape)
+            self._num_outputs = int(np.prod(self._action_shape))
+        hidden = [int(h) for h in cfg["hidden_sizes"]]
+        self._hp = _Static(discrete=self._discrete, depth=len(hidden) + 1, clip=float(cfg["clip_coef"]),
+                           vf_coef=float(cfg["vf_coef"]), ent_coef=float(cfg["ent_coef"]),
+                           clip_vloss=bool(cfg["clip_vloss"]), minibatch_adv_norm=cfg["adv_norm"] == "minibatch",
+                           lr=float(cfg["lr"]), adam_eps=float(cfg["adam_eps"]),
+                           max_grad_norm=float(cfg["max_grad_norm"]))
+
+        init = np.random.default_rng(init_seed)
+        params = {**mlp_init(init, [self._obs_dim, *hidden, self._num_outputs], "policy",
+                             out_gain=float(cfg["policy_init_gain"])),
+                  **mlp_init(init, [self._obs_dim, *hidden, 1], "value", out_gain=1.0)}
+        if not self._discrete:
+            params["log_std"] = np.full(self._num_outputs, float(cfg["init_log_std"]), np.float32)
+        self._names = list(params)  # ppo-torch's parameter order (its optimizer's param indices)
+        self._optimizer = make_optimizer(self._hp.lr, self._hp.adam_eps, self._hp.max_grad_norm)
+        self._set_params(params)
+        self._opt_state = init_optimizer_state(self._optimizer, self._params)
+
+        self.obs_rms = RunningMeanStd((self._obs_dim,))
+        self._rng = np.random.default_rng(act_seed)  # acting samples
+        self._shuffle = np.random.default_rng(shuffle_seed)  # minibatch permutations
+
+    def _check_config(self, observation_space: gym.Space, action_space: gym.Space) -> None:
+        cfg = self.config
+        if not isinstance(observation_space, gym.spaces.Box):
+            raise ValueError(f"ppo-jax needs a Box observation space, got {observation_space}")
+        if not isinstance(action_space, self.spec.action_spaces):
+            raise ValueError(f"ppo-jax acts in Discrete or Box action spaces, got {action_space}")
+        if cfg["adv_norm"] not in ADV_NORM_MODES:
+            raise ValueError(f"adv_norm must be one of {ADV_NORM_MODES}, got {cfg['adv_norm']!r}")
+        if int(cfg["epochs"]) < 1:
+            raise ValueError(f"epochs must be >= 1, got {cfg['epochs']}")
+        if int(cfg["minibatch_size"]) <= 0 and int(cfg["num_minibatches"]) <= 0:
+            raise ValueError("set minibatch_size > 0 or num_minibatches > 0")
+
+    def _set_params(self, params: Mapping[str, Any]) -> None:
+        """Adopt new parameters (numpy or jax) and refresh the numpy mirror that small-batch acting uses."""
+        self._params = {k: jnp.asarray(params[k]) for k in self._names}
+        host = {k: np.asarray(v) for k, v in self._params.items()}
+        depth = self._hp.depth
+        self._np_policy, self._np_value = numpy_layers(host, "policy", depth), numpy_layers(host, "value", depth)
+        self._np_stacked = stack_mlps_numpy(self._np_policy, self._np_value)
+        self._np_std = None if self._discrete else np.exp(host["log_std"]).astype(np.float32)
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        """Observations as the networks see them: flat float32, normalised and clipped if configured."""
+        x = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs_dim)
+        return self.obs_rms.normalize(x, float(self.config["obs_clip"])) if self.config["normalize_obs"] else x
+
+    # ------------------------------------------------------------------------------------------ act
+
+    def forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Policy head (logits or mean) and value of normalised observations, by the fastest path for the size."""
+        n = obs.shape[0]
+        if n <= _STACKED_MAX_ROWS:
+            out = numpy_mlp_forward(self._np_stacked, obs)
+            return out[:, :self._num_outputs], out[:, self._num_outputs]
+        if n <= _NUMPY_MAX_ROWS:
+            return numpy_mlp_forward(self._np_policy, obs), numpy_mlp_forward(self._np_value, obs)[:, 0]
+        head, value = _act_forward(self._params, _pad(obs, bucket(n)), self._hp)
+        return np.asarray(head)[:n], np.asarray(value)[:n]
+
+    def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).
+
+        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs). The draws
+        from the learner's numpy Generator are ppo-torch's, so both give the same actions from the
+        same parameters and RNG state.
+        """
+        head, value = self.forward(self.normalize(obs))
+        if self._discrete:
+            actions = categorical_sample_numpy(head, self._rng)
+            if self._action_start:
+                actions += self._action_start
+        else:
+            actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
+        return actions, {"value": np.asarray(value, dtype=np.float32)}
+
+    def log_prob_value(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """log π(actions | obs) and V(obs) under the current parameters (raw observations, as ``act`` takes)."""
+        n = np.asarray(obs).reshape(-1, self._obs_dim).shape[0]
+        x, a, size = self.normalize(obs), self._actions_array(actions, n), bucket(n, _UPDATE_PER_OCTAVE)
+        log_prob, values, _ = _evaluate(self._params, _pad(x, size), _pad(a, size), _pad(x, size), self._hp)
+        return np.asarray(log_prob)[:n], np.asarray(values)[:n]
+
+    # ------------------------------------------------------------------------------------------ update
+
+    def update(self, view: View) -> dict[str, float]:
+        """Epochs of clipped-surrogate minibatch steps on the view, as ppo-torch's ``update``.
+
+        Returns the means over all minibatch steps of policy_loss, value_loss and entropy; approx_kl and
+        clip_fraction over all rows seen; explained_variance of the update's starting values (NaN when the
+        returns are constant). An empty view returns {} and changes nothing.
+        """
+        n = len(view)
+        if n == 0:
+            return {}
+        cfg = self.config
+        _check_finite(view)
+        given = {"advantages", "returns"} & set(view.extras)
+        if len(given) == 1:
+            raise ValueError(f"view.extras has {given.pop()!r} without its partner; give both advantages and "
+                             "returns, or neither")
+        actions = self._actions_array(view.actions, n)  # validated before anything changes
+        if cfg["normalize_obs"]:
+            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
+
+        size = bucket(n, _UPDATE_PER_OCTAVE)
+        obs, padded_actions = _pad(self.normalize(view.obs), size), _pad(actions, size)
+        old_log_prob, old_values, next_values = _evaluate(self._params, obs, padded_actions,
+                                                          _pad(self.normalize(view.next_obs), size), self._hp)
+        values = np.asarray(old_values)[:n]
+        if given:
+            advantages = np.asarray(view.extras["advantages"], dtype=np.float32).reshape(n)
+            returns = np.asarray(view.extras["returns"], dtype=np.float32).reshape(n)
+        else:
+            advantages = gae(view.rewards, values, np.asarray(next_values)[:n], view.terminated, view.ends,
+                             float(cfg["gamma"]), float(cfg["lam"]))
+            returns = advantages + values
+        if cfg["adv_norm"] == "batch":
+            adv64 = advantages.astype(np.float64)  # float32 sums overflow on huge rewards before the loss check
+            advantages = ((adv64 - adv64.mean()) / (adv64.std() + 1e-8)).astype(np.float32)
+
+        rows, mask = self._minibatch_rows(n)
+        data = {"obs": obs, "actions": padded_actions, "old_log_prob": old_log_prob, "old_values": old_values,
+                "advantages": _pad(advantages, size), "returns": _pad(returns, size)}
+        params, opt_state, (stats, valid, bad) = _update(self._params, self._opt_state, data, rows, mask, self._hp)
+        self._opt_state = opt_state
+        self._set_params(params)
+        stats, valid, bad = np.asarray(stats, dtype=np.float64), np.asarray(valid), np.asarray(bad)
+        if bad.any():
+            loss, policy_loss, value_loss = stats[int(np.argmax(bad)), :3]
+            raise FloatingPointError(
+                f"ppo-jax ({self.context.role} {self.context.index}) loss became {loss} (policy {policy_loss}, "
+                f"value {value_loss}); the update stopped at this minibatch (earlier steps were applied); try a "
+                f"lower lr (now {cfg['lr']}) or check the rewards' scale")
+
+        _, policy_loss, value_loss, entropy, kl_sum, clipped, count = stats[valid].T
+        var_returns = float(np.var(returns))
+        explained = float("nan") if var_returns == 0 else 1.0 - float(np.var(returns - values)) / var_returns
+        return {"policy_loss": float(policy_loss.mean()), "value_loss": float(value_loss.mean()),
+                "entropy": float(entropy.mean()), "approx_kl": float(kl_sum.sum() / count.sum()),
+                "clip_fraction": float(clipped.sum() / count.sum()), "explained_variance": explained}
+
+    def _num_minibatches(self, n: int) -> int:
+        size = int(self.config["minibatch_size"])
+        count = max(1, round(n / size)) if size > 0 else int(self.config["num_minibatches"])
+        return min(count, n)
+
+    def _epoch_permutations(self, n: int) -> list[np.ndarray]:
+        """Each epoch's row order (a seam: the equality test gives both backends the same orders)."""
+        return [self._shuffle.permutation(n) for _ in range(int(self.config["epochs"]))]
+
+    def _minibatch_rows(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(steps, size) row indices and masks: ppo-torch's partition, padded to bucketed shapes.
+
+        Each epoch's permutation is cut at ``np.linspace(0, n, m + 1).round()`` into m chunks; a chunk
+        fills the front of its row (mask 1), the rest of the row and any padding step have mask 0. The
+        step count is padded only when it depends on n (``minibatch_size`` > 0).
+        """
+        m = self._num_minibatches(n)
+        bounds = np.linspace(0, n, m + 1).round().astype(np.int64)
+        sizes = np.diff(bounds)
+        steps = bucket(m, _UPDATE_PER_OCTAVE) if int(self.config["minibatch_size"]) > 0 else m
+        which, position = np.repeat(np.arange(m), sizes), np.arange(n) - np.repeat(bounds[:-1], sizes)
+        permutations = self._epoch_permutations(n)
+        rows = np.zeros((len(permutations), steps, bucket(int(sizes.max()), _UPDATE_PER_OCTAVE)), np.int32)
+        mask = np.zeros(rows.shape, np.float32)
+        for epoch, permutation in enumerate(permutations):
+            rows[epoch, which, position] = np.asarray(permutation)
+            mask[epoch, which, position] = 1.0
+        return rows.reshape(-1, rows.shape[-1]), mask.reshape(-1, rows.shape[-1])
+
+    def _actions_array(self, actions: np.ndarray, n: int) -> np.ndarray:
+        if self._discrete:
+            index = np.asarray(actions).reshape(n).astype(np.int64) - self._action_start
+            if index.size and (index.min() < 0 or index.max() >= self._num_outputs):
+                raise ValueError(f"view.actions outside {self.action_space}: {np.unique(index + self._action_start)}")
+            return index.astype(np.int32)
+        return np.asarray(actions, dtype=np.float32).reshape(n, self._num_outputs)
+
+    # ------------------------------------------------------------------------------------------ state
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        """``policy.*`` and ``value.*`` weights (and ``log_std`` for Box): ppo-torch's names, shapes and order."""
+        return params_to_numpy(self._params)
+
+    def load_parameters(self, params: Mapping[str, np.ndarray]) -> None:
+        """Set the weights (optimizer moments and statistics stay, as the original's master reset did)."""
+        self._set_params(params_from_numpy(self._params, params))
+
+    def state(self) -> dict[str, Any]:
+        """Parameters, Adam state, observation statistics and both RNG states: an exact resume point."""
+        return {"parameters": self.parameters(),
+                "optimizer": adam_state_to_numpy(self._opt_state),
+                "obs_rms": self.obs_rms.state(),
+                "numpy_rng": copy.deepcopy(self._rng.bit_generator.state),
+                "shuffle_rng": copy.deepcopy(self._shuffle.bit_generator.state)}
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what ``state()`` returned, or a ppo-torch learner's state of the same architecture.
+
+        From a ppo-torch state: parameters, Adam moments and step, observation statistics and the acting
+        RNG carry over; the minibatch permutations continue from this learner's own stream (a torch
+        generator has no numpy equivalent). Adam's lr and eps always come from this learner's config.
+        """
+        self.load_parameters(state["parameters"])
+        optimizer = state["optimizer"]
+        if "param_groups" in optimizer:  # torch's state_dict layout: moments keyed by parameter index
+            saved = optimizer["state"]
+            if saved:
+                if len(saved) != len(self._names):
+                    raise ValueError(f"the torch optimizer state has {len(saved)} parameters, this learner "
+                                     f"{len(self._names)}")
+                optimizer = {"step": int(np.asarray(saved["0"]["step"])),
+                             "exp_avg": {k: saved[str(i)]["exp_avg"] for i, k in enumerate(self._names)},
+                             "exp_avg_sq": {k: saved[str(i)]["exp_avg_sq"] for i, k in enumerate(self._names)}}
+            else:  # a torch optimizer that never stepped
+                optimizer = adam_state_to_numpy(init_optimizer_state(self._optimizer, self._params))
+        self._opt_state = adam_state_from_numpy(init_optimizer_state(self._optimizer, self._params), optimizer)
+        self.obs_rms.load_state(state["obs_rms"])
+        self._rng.bit_generator.state = copy.deepcopy(dict(state["numpy_rng"]))
+        if "shuffle_rng" in state:
+            self._shuffle.bit_generator.state = copy.deepcopy(dict(state["shuffle_rng"]))
+
+
+def _check_finite(view: View) -> None:
+    """Refuse non-finite inputs before anything changes, naming the field (NaN would spread silently)."""
+    for name in ("obs", "rewards", "next_obs"):
+        if not np.all(np.isfinite(getattr(view, name))):
+            raise FloatingPointError(f"view.{name} contains NaN or inf; ppo-jax refuses to update on it")
+    for name in ("advantages", "returns"):
+        if name in view.extras and not np.all(np.isfinite(view.extras[name])):
+            raise FloatingPointError(f"view.extras[{name!r}] contains NaN or inf; ppo-jax refuses to update on it")

@@ -23,6 +23,12 @@ BUILTIN = {
         "moving_bandits": "envs.moving_bandits:MovingBanditsTasks",
         "key_door": "envs.key_door:KeyDoorTasks",
         "four_rooms": "envs.four_rooms:FourRoomsTasks",
+        "ant_twowalk": "envs.ant:AntTwowalkTasks",
+        "ant_maze": "envs.ant:AntMazeTasks",
+        "ant_obstacle": "envs.ant:AntObstacleTasks",
+        "ant_bandits": "envs.ant:AntBanditsTasks",
+        "humanoid_walk_crawl": "envs.humanoid:HumanoidWalkCrawlTasks",
+        "humanoid_combination": "envs.humanoid:HumanoidCombinationTasks",
     },
 }
 

@@ -1,0 +1,221 @@
+"""The Ant tasks (MuJoCo): gymnasium's env checker, determinism, the rules of each task, rendering,
+task distributions with identical spaces, and a tiny MLSH run with ppo-torch on Twowalk."""
+import math
+import os
+
+import pytest
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+pytest.importorskip("mujoco")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+import envs.ant as ant  # noqa: E402
+from envs.ant import env as ant_env  # noqa: E402
+from mlsh_core import registry  # noqa: E402
+from mlsh_core.tasks import check_same_spaces  # noqa: E402
+
+pytestmark = pytest.mark.mujoco
+
+IDS = list(ant._ENVS)
+DISTRIBUTIONS = [ant.AntTwowalkTasks, ant.AntMazeTasks, ant.AntObstacleTasks, ant.AntBanditsTasks]
+
+
+def place(env, x, y, z=0.75):
+    """Put the ant at (x, y) in its initial pose, at rest."""
+    u = env.unwrapped
+    qpos = u.init_qpos.copy()
+    qpos[0:3] = (x, y, z)
+    u.set_state(qpos, np.zeros(u.model.nv))
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_env_checker_passes(env_id):
+    env = gym.make(env_id).unwrapped
+    check_env(env, skip_render_check=True)
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_same_seed_same_trajectory(env_id):
+    runs = []
+    for _ in range(2):
+        env = gym.make(env_id)
+        obs, _ = env.reset(seed=3)
+        rng = np.random.default_rng(0)
+        trace = [obs]
+        for _ in range(60):
+            obs, r, *_ = env.step(rng.uniform(-1, 1, 8).astype(np.float32))
+            trace.append(np.append(obs, r))
+        runs.append(np.concatenate(trace))
+        env.close()
+    np.testing.assert_array_equal(runs[0], runs[1])
+    other = gym.make(env_id)
+    assert not np.array_equal(other.reset(seed=4)[0], other.reset(seed=3)[0])
+
+
+@pytest.mark.parametrize("dist", DISTRIBUTIONS)
+def test_every_task_has_the_same_spaces_and_the_registry_finds_it(dist):
+    check_same_spaces(dist(), np.random.default_rng(0), samples=6)
+    assert registry.load_task(dist.name) is dist
+    assert dist.defaults.macro_duration == 200 and dist.defaults.warmup == 20 and dist.defaults.joint == 40
+
+
+def test_observation_is_ant_v5_without_contact_forces():
+    env = gym.make("mlsh/AntTwowalk-v0")
+    obs, info = env.reset(seed=0)
+    u = env.unwrapped
+    assert obs.shape == (27,)
+    np.testing.assert_array_equal(obs, np.concatenate([u.data.qpos[2:], u.data.qvel]))
+    np.testing.assert_array_equal(info["agent_xy"], u.data.qpos[:2])
+    maze = gym.make("mlsh/AntMaze-v0")
+    assert maze.reset(seed=0)[0].shape == (29,)  # the maze also observes xy
+    assert gym.make("mlsh/AntTwowalk-v0", observe_xy=True).observation_space.shape == (29,)
+
+
+def test_twowalk_reward_is_minus_the_distance_to_the_goal():
+    env = gym.make("mlsh/AntTwowalk-v0")
+    for goal in ant.AntTwowalkTasks().task_set():
+        env.reset(seed=0, options={"task": goal})
+        _, r, _, _, info = env.step(np.zeros(8, np.float32))
+        d = math.hypot(*(info["agent_xy"] - np.asarray(goal)))
+        assert r == pytest.approx(-d / 10.0)
+        np.testing.assert_array_equal(info["agent_xy"], env.unwrapped.agent_xy)
+    env.reset()  # a reset without a task keeps the task
+    assert env.unwrapped.task == goal
+    with pytest.raises(ValueError, match="goal point"):
+        env.reset(options={"task": [1.0]})
+
+
+def test_bandits_pays_for_the_correct_goal_only():
+    env = gym.make("mlsh/AntBandits-v0")
+    for task, goal in enumerate(ant_env.BANDIT_GOALS):
+        env.reset(seed=0, options={"task": task})
+        place(env, *goal)
+        _, r, *_ = env.step(np.zeros(8, np.float32))
+        assert -0.1 < r <= 0.0  # at the correct goal
+        place(env, *ant_env.BANDIT_GOALS[1 - task])
+        _, r, *_ = env.step(np.zeros(8, np.float32))
+        assert r == pytest.approx(-math.hypot(5, 5) / 5, abs=0.1)
+    with pytest.raises(ValueError, match="index of the correct goal"):
+        env.reset(options={"task": 2})
+
+
+def test_obstacle_course_pays_only_in_the_goal_region():
+    env = gym.make("mlsh/AntObstacle-v0")
+    env.reset(seed=0)
+    for xy, expected in [((0, 0), 0.0), ((12.0, 12.0), 0.0), ((15.5, 12.5), 0.0), ((12.5, 15.5), 0.0),
+                         ((15.5, 15.5), 1.0), ((13.6, 17.2), 1.0), ((16.0, 7.0), 0.0)]:
+        place(env, *xy)
+        _, r, _, _, info = env.step(np.zeros(8, np.float32))
+        assert env.unwrapped.in_goal_region(info["agent_xy"]) == (expected == 1.0)
+        assert r == expected, xy
+
+
+def test_enemy_chases_when_near_and_knocks_back():
+    env = gym.make("mlsh/AntObstacle-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    home = u.enemy_xy
+    place(env, 0.0, 0.0)  # 11.7 m away: out of the 5 m chase radius
+    for _ in range(20):
+        _, _, _, _, info = env.step(np.zeros(8, np.float32))
+    np.testing.assert_array_equal(info["enemy_xy"], home)
+    place(env, home[0] + 3.0, home[1])  # 3 m to the east: inside the radius
+    before = u.enemy_xy
+    _, _, _, _, info = env.step(np.zeros(8, np.float32))
+    moved = info["enemy_xy"] - before
+    assert moved[0] == pytest.approx(ant_env.ENEMY_SPEED * u.dt, rel=0.05) and abs(moved[1]) < 0.01
+    for _ in range(150):  # it closes in and hits: the ant is thrown away from it
+        _, _, _, _, info = env.step(np.zeros(8, np.float32))
+        if info["hits"]:
+            break
+    assert info["hits"] == 1
+    away = info["agent_xy"] - info["enemy_xy"]
+    velocity = u.data.qvel[0:2]
+    assert velocity @ away / np.linalg.norm(away) > 0.8 * ant_env.KNOCKBACK_SPEED
+
+
+def test_joints_reset_every_200_steps_keeping_xy():
+    env = gym.make("mlsh/AntObstacle-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    for t in range(1, 201):
+        obs, _, _, _, info = env.step(rng.uniform(-1, 1, 8).astype(np.float32))
+        if t == 199:
+            xy = info["agent_xy"].copy()
+            assert not np.allclose(u.data.qpos[7:], u.init_qpos[7:], atol=1e-3)
+    expected = u.init_qpos.copy()
+    expected[0:2] = u.data.qpos[0:2]
+    np.testing.assert_allclose(u.data.qpos, expected)
+    np.testing.assert_array_equal(u.data.qvel, 0.0)
+    assert np.linalg.norm(info["agent_xy"] - xy) < 0.3  # one step of motion, no jump to the origin
+    assert gym.make("mlsh/AntTwowalk-v0").unwrapped.joint_reset_every == 0
+
+
+def test_a_maze_block_stops_the_ant():
+    task = {"goal": [4, 4], "blocks": [[0, 1]]}  # the block east of the start tile
+    env = gym.make("mlsh/AntMaze-v0")
+    env.reset(seed=0, options={"task": task})
+    u = env.unwrapped
+    face = ant_env.TILE / 2  # the block's west face: x = 2
+    place(env, 0.0, 0.0, z=0.5)
+    u.data.qvel[0] = 8.0  # thrown east at 8 m/s
+    for _ in range(40):
+        _, _, _, _, info = env.step(np.zeros(8, np.float32))
+        assert info["agent_xy"][0] < face - 0.2  # the torso (radius 0.25) never enters the block
+    # without the block the same throw carries it past x = 2
+    env.reset(seed=0, options={"task": {"goal": [4, 4], "blocks": [[2, 2]]}})
+    place(env, 0.0, 0.0, z=0.5)
+    u.data.qvel[0] = 8.0
+    xs = [env.step(np.zeros(8, np.float32))[4]["agent_xy"][0] for _ in range(40)]
+    assert max(xs) > face + 0.5
+
+
+def test_maze_reward_follows_the_maze_not_the_straight_line():
+    # a wall of blocks across row 1 except its east end: the way to the goal (2, 0) goes east first
+    task = {"goal": [2, 0], "blocks": [[1, 0], [1, 1], [1, 2], [1, 3]]}
+    env = gym.make("mlsh/AntMaze-v0")
+    env.reset(seed=0, options={"task": task})
+    u = env.unwrapped
+    T = ant_env.TILE
+    d_start = u.geodesic_distance((0.0, 0.0))
+    assert d_start == pytest.approx(T * 10)  # 4 tiles east, 2 north, 4 west (centre to centre)
+    assert u.geodesic_distance((T, 0.0)) < d_start  # east is closer, though farther in a straight line
+    assert u.geodesic_distance((0.0, T * 2)) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="cannot be reached"):
+        env.reset(options={"task": {"goal": [2, 0], "blocks": [[1, 0], [1, 1], [1, 2], [1, 3], [1, 4]]}})
+    with pytest.raises(ValueError, match="maze"):
+        env.reset(options={"task": {"goal": [9, 9], "blocks": []}})
+    sampled = [ant.AntMazeTasks().sample(np.random.default_rng(s)) for s in range(20)]
+    assert all(ant_env.check_maze_task(t) == t for t in sampled)
+    assert len({str(t) for t in sampled}) > 15
+
+
+def test_render_gives_a_frame_of_the_asked_size():
+    for env_id in ("mlsh/AntObstacle-v0", "mlsh/AntMaze-v0"):
+        env = gym.make(env_id, render_mode="rgb_array", width=96, height=64)
+        env.reset(seed=0)
+        env.step(np.zeros(8, np.float32))
+        frame = env.render()
+        assert frame.shape == (64, 96, 3) and frame.dtype == np.uint8 and frame.std() > 5
+        env.close()
+
+
+@pytest.mark.torch
+def test_tiny_mlsh_run_on_twowalk_with_ppo_torch():
+    pytest.importorskip("torch")
+    from mlsh_core.trainer import MetaTrainer, RunConfig
+
+    cfg = RunConfig(task="ant_twowalk", master="ppo-torch", sub="ppo-torch", groups=2, envs_per_group=1,
+                    rollout_steps=100, macro_duration=20, warmup=1, joint=1, total_steps=400, seed=0,
+                    task_opts={"max_episode_steps": 100})
+    trainer = MetaTrainer(cfg)
+    rows = []
+    trainer.train(on_iteration=rows.extend)
+    trainer.close()
+    assert trainer.env_steps == 400
+    assert any(r["phase"] == "joint" for r in rows)
+    assert all(math.isfinite(r["episode_return_mean"]) and r["episode_return_mean"] < 0 for r in rows)

@@ -20,6 +20,7 @@ to one core for stable numbers::
 
     taskset -c 1 python benchmarks/speed.py            # each measurement ~10 s (about 2 minutes)
     python benchmarks/speed.py --quick                 # smoke check, well under a minute
+    taskset -c 0 python benchmarks/speed.py --tasks ant_twowalk --rollout-only   # 3D: rollout vs raw MuJoCo
 """
 from __future__ import annotations
 
@@ -244,6 +245,8 @@ def main(argv: list[str] | None = None) -> None:
                                                                      "--quick 1.5)")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--no-sb3", action="store_true", help="skip the Stable-Baselines3 baseline")
+    parser.add_argument("--rollout-only", action="store_true",
+                        help="only raw env and hierarchical rollout (e.g. --tasks ant_twowalk: the 3D tasks' check)")
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (1.5 if args.quick else 10.0)
     torch.set_num_threads(1)
@@ -262,8 +265,11 @@ def main(argv: list[str] | None = None) -> None:
         raw = raw_rate(tasks, seconds)
         print(f"  raw vector env (random actions)       {fmt_rate(raw)}", flush=True)
         roll = rollout_rate(tasks, seconds)
+        target = 0.8 if name.startswith(("ant_", "humanoid_")) else 0.5  # the physics dominates a 3D step
         print(f"  hierarchical rollout (no updates)     {fmt_rate(roll)}   "
-              f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= 0.5)", flush=True)
+              f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= {target})", flush=True)
+        if args.rollout_only:
+            continue
         loop = loop_rate(name, seconds, min_iterations=2 if args.quick else d.warmup + d.joint)
         print(f"  training loop (MetaTrainer.train)     {fmt_rate(loop.rate)}   {loop.iterations} meta-iterations, "
               f"{100 * loop.joint_share:.0f}% of group-iterations in the joint phase", flush=True)
@@ -276,6 +282,9 @@ def main(argv: list[str] | None = None) -> None:
               + (f"   loop/SB3 {ratio:.1f}x (target >= 10x)" if isinstance(sb3, Rate) else ""), flush=True)
         rows.append((name, raw, roll, loop, sb3))
 
+    if args.rollout_only:
+        print(f"\ntotal {time.perf_counter() - begin:.0f} s")
+        return
     print("\n| task | raw env steps/s | rollout steps/s | rollout/raw | loop steps/s | SB3 PPO steps/s | loop/SB3 "
           "| loop time: rollouts / master upd / sub upd / views / other |")
     print("|---|---|---|---|---|---|---|---|")

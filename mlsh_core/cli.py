@@ -53,6 +53,8 @@ def train_parser() -> argparse.ArgumentParser:
                    help="balanced: deal tasks from a shuffled deck so groups starting together differ (default)")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE", help="master hyperparameter, repeatable")
     p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy hyperparameter, repeatable")
+    p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
+                   help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (default 10)")
     p.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
@@ -80,7 +82,8 @@ def cmd_train(argv: Sequence[str]) -> int:
                         switch_mode=args.switch_mode, stagger=not args.no_stagger, task_sampling=args.task_sampling,
                         checkpoint_every=args.checkpoint_every,
                         master_opts=_key_values(args.master_opt, "--master-opt"),
-                        sub_opts=_key_values(args.sub_opt, "--sub-opt"))
+                        sub_opts=_key_values(args.sub_opt, "--sub-opt"),
+                        task_opts=_key_values(args.task_opt, "--task-opt"))
         out = Path(args.out or f"runs/{args.task}-seed{args.seed}")
         trainer = MetaTrainer(cfg, out)
     c = trainer.cfg
@@ -125,7 +128,7 @@ def cmd_eval(argv: Sequence[str]) -> int:
     trainer = MetaTrainer.from_checkpoint(args.run)
     transfer = args.task is not None and args.task != trainer.cfg.task
     try:
-        tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task, task_opts={})) if transfer else None
+        tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task)) if transfer else None  # same env options
         result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
@@ -176,7 +179,7 @@ def cmd_render(argv: Sequence[str]) -> int:
         if args.task is not None and args.task != cfg.task:
             from mlsh_core.evaluation import check_transfer
 
-            tasks = build_tasks(dataclasses.replace(cfg, task=args.task, task_opts={}))
+            tasks = build_tasks(dataclasses.replace(cfg, task=args.task))  # the run's env options too
             check_transfer(trainer, tasks)
             if args.sub is None and not picture:
                 raise ValueError(f"the run has no master for {args.task!r}: force a sub-policy with --sub k, or "

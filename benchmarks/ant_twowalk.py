@@ -1,0 +1,160 @@
+"""Learning run on Ant Twowalk: do the sub-policies learn to move in different directions?
+
+Meta-trains MLSH (ppo-torch at both levels unless told otherwise) on ``ant_twowalk`` for a wall-clock
+or step budget, then measures, for each sub-policy, the displacement of the ant's torso over its
+macro steps: forced for whole episodes (what each sub-policy does alone), and chosen by a trained
+master. Prints a table (mean displacement vector, its length and angle, the spread) and the
+cosine between the sub-policies' mean vectors, and draws them.
+
+    python benchmarks/ant_twowalk.py --total-steps 3000000 --out runs/ant_twowalk-bench
+    python benchmarks/ant_twowalk.py --analyse-only --out runs/ant_twowalk-bench   # an existing run
+    python benchmarks/ant_twowalk.py --task-opt observe_xy=true ...   # the torso's xy observed
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+from mlsh_core import render  # noqa: E402
+from mlsh_core.cli import _key_values  # noqa: E402
+from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
+
+
+def train(args: argparse.Namespace) -> tuple[float, int]:
+    out = Path(args.out)
+    if (out / "checkpoint.mlsh").exists():
+        trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps)
+    else:
+        cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed,
+                        total_steps=args.total_steps, groups=args.groups, envs_per_group=args.envs_per_group,
+                        rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
+                        task_opts=_key_values(args.task_opt, "--task-opt"))
+        trainer = MetaTrainer(cfg, out)
+    start = time.perf_counter()
+    try:
+        trainer.train()
+    finally:
+        trainer.close()
+    return time.perf_counter() - start, trainer.env_steps
+
+
+def analyse(out: Path, episodes: int, seed: int) -> dict:
+    trainer = MetaTrainer.from_checkpoint(out)
+    cfg = trainer.cfg
+    env = trainer.tasks.make_env()
+    rows = {}
+    try:
+        group = trainer.groups[0]
+        for mode, master in (("forced", None), ("master", group.master)):
+            moved = render.displacements(env, trainer.subs, cfg.macro_duration, group.task, master,
+                                         episodes=episodes, seed=seed, master_env_id=int(group.env_ids[0]))
+            rows[mode] = {k: v[:, :2] for k, v in moved.items()}
+        rows["task"] = group.task
+    finally:
+        env.close()
+        trainer.close()
+    return rows
+
+
+def report(rows: dict, out: Path) -> dict:
+    summary = {"task_of_group0": rows["task"]}
+    for mode in ("forced", "master"):
+        print(f"\n{mode}: displacement of the torso over one macro step (N env steps), by sub-policy")
+        print(f"{'sub':>3} {'macro steps':>11} {'mean dx':>8} {'mean dy':>8} {'s.e.':>5} {'|mean|':>7} {'angle':>6} "
+              f"{'spread':>7}")
+        means = {}
+        for k, d in rows[mode].items():
+            if len(d) == 0:
+                print(f"{k:>3} {0:>11}        -        -     -       -      -       -")
+                continue
+            m = d.mean(axis=0)
+            means[k] = m
+            spread = float(np.linalg.norm(d - m, axis=1).mean())
+            angle = float(np.degrees(np.arctan2(m[1], m[0])))
+            se = float(d.std(axis=0).max() / np.sqrt(len(d)))  # the larger standard error of the two components
+            print(f"{k:>3} {len(d):>11} {m[0]:>8.2f} {m[1]:>8.2f} {se:>5.2f} {np.linalg.norm(m):>7.2f} {angle:>6.0f} "
+                  f"{spread:>7.2f}")
+        keys = sorted(means)
+        cos = {}
+        for i, a in enumerate(keys):
+            for b in keys[i + 1:]:
+                na, nb = np.linalg.norm(means[a]), np.linalg.norm(means[b])
+                cos[f"{a}-{b}"] = float(means[a] @ means[b] / (na * nb)) if na > 0 and nb > 0 else float("nan")
+        if cos:
+            print("cosine between mean vectors: " + ", ".join(f"{p}: {c:.2f}" for p, c in cos.items()))
+        summary[mode] = {"mean": {str(k): v.tolist() for k, v in means.items()}, "cosine": cos,
+                         "count": {str(k): len(v) for k, v in rows[mode].items()}}
+    _plot(rows, out / "displacements.png")
+    return summary
+
+
+def _plot(rows: dict, path: Path) -> None:
+    from mlsh_core.plots import _pyplot
+
+    plt = _pyplot()
+    if plt is None:
+        return
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.4))
+    for ax, mode in zip(axes, ("forced", "master")):
+        for k, d in rows[mode].items():
+            color = render.SUB_COLORS[k % len(render.SUB_COLORS)] / 255.0
+            if len(d) == 0:
+                continue
+            ax.scatter(d[:, 0], d[:, 1], s=6, color=color, alpha=0.3)
+            m = d.mean(axis=0)
+            ax.annotate("", xy=(m[0], m[1]), xytext=(0, 0), arrowprops=dict(arrowstyle="->", color=color, lw=2.5))
+            ax.plot([], [], color=color, lw=2.5, label=f"sub-policy {k} (n={len(d)})")
+        ax.axhline(0, color="0.8", lw=0.8)
+        ax.axvline(0, color="0.8", lw=0.8)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("dx over a macro step")
+        ax.set_ylabel("dy")
+        ax.set_title("each sub-policy forced" if mode == "forced" else "chosen by a trained master")
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle("Ant Twowalk: torso displacement per macro step, by sub-policy", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="runs/ant_twowalk-bench")
+    p.add_argument("--total-steps", type=int, default=3_000_000)
+    p.add_argument("--master", default="ppo-torch")
+    p.add_argument("--sub", default="ppo-torch")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--groups", type=int, default=None, help="default: 8")
+    p.add_argument("--envs-per-group", type=int, default=None)
+    p.add_argument("--rollout-steps", type=int, default=None)
+    p.add_argument("--warmup", type=int, default=None)
+    p.add_argument("--joint", type=int, default=None)
+    p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
+                   help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation)")
+    p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
+    p.add_argument("--analyse-only", action="store_true")
+    args = p.parse_args()
+    if args.groups is None:
+        args.groups = 8
+    out = Path(args.out)
+    wall = steps = None
+    if not args.analyse_only:
+        wall, steps = train(args)
+        print(f"trained {steps} env steps in {wall:.0f} s ({steps / wall:.0f} steps/s)")
+    summary = report(analyse(out, args.episodes, args.seed), out)
+    summary.update(wall_s=wall, env_steps=steps)
+    (out / "displacements.json").write_text(json.dumps(summary, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -75,3 +75,15 @@ def test_pair_trains_or_refuses_before_training(task, master, sub):
     finally:
         trainer.close()
     assert trainer.env_steps == 600 and sub_updates > 0  # the joint phase was reached and φ was updated
+
+
+@pytest.mark.torch
+@pytest.mark.mujoco
+def test_dqn_on_a_box_task_is_refused_before_training():
+    """A Discrete-only sub-policy learner on a Box task (the Ant): a clear error, before any env is stepped."""
+    pytest.importorskip("mujoco")
+    if LEARNERS["dqn"][0] is None:
+        pytest.skip(LEARNERS["dqn"][1])
+    with pytest.raises(ValueError, match=r"learner 'dqn' cannot act in Box\(.*as the sub .*supports action spaces: "
+                                         r"Discrete"):
+        MetaTrainer(RunConfig(task="ant_twowalk", master="ppo-torch", sub="dqn", groups=1, envs_per_group=1))

@@ -107,3 +107,15 @@ def make_learner(role="sub", space=None, **config) -> ScriptedLearner:
 @pytest.fixture
 def count_tasks():
     return CountTasks
+
+
+@pytest.fixture
+def scripted_names(monkeypatch):
+    """Register ``scripted`` (ScriptedLearner) and ``count`` (CountTasks) by name for one test."""
+    from mlsh_core import registry
+
+    monkeypatch.setitem(registry.BUILTIN["mlsh.tasks"], "count", "conftest:CountTasks")
+    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "scripted", "conftest:ScriptedLearner")
+    registry.available.cache_clear()
+    yield
+    registry.available.cache_clear()

@@ -7,19 +7,15 @@ import numpy as np
 import pytest
 
 from conftest import CountEnv, CountTasks, make_learner
-from mlsh_core import registry, render
+from mlsh_core import render
 from mlsh_core.evaluation import evaluate
 from mlsh_core.tasks import TaskDefaults
 from mlsh_core.trainer import MetaTrainer, RunConfig
 
 
 @pytest.fixture(autouse=True)
-def test_names(monkeypatch):
-    monkeypatch.setitem(registry.BUILTIN["mlsh.tasks"], "count", "conftest:CountTasks")
-    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "scripted", "conftest:ScriptedLearner")
-    registry.available.cache_clear()
-    yield
-    registry.available.cache_clear()
+def _names(scripted_names):
+    """The scripted learner and the count task, by name."""
 
 
 class _RenderCount(CountEnv):

@@ -10,12 +10,8 @@ from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
 
 
 @pytest.fixture(autouse=True)
-def test_names(monkeypatch):
-    monkeypatch.setitem(registry.BUILTIN["mlsh.tasks"], "count", "conftest:CountTasks")
-    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "scripted", "conftest:ScriptedLearner")
-    registry.available.cache_clear()
-    yield
-    registry.available.cache_clear()
+def _names(scripted_names):
+    """The scripted learner and the count task, by name."""
 
 
 def _cfg(**kw):

@@ -68,5 +68,6 @@ def test_broken_and_duplicate_plugins_warn_naming_the_distribution(site, tmp_pat
     assert any("'broken'" in w and "broken-plugin" in w and "failed to load" in w for w in warnings), res.stderr
     assert any("'es'" in w and "dup-plugin" in w and "already registered by mlsh (built-in)" in w
                for w in warnings), res.stderr
-    res = mlsh(os.pathsep.join([str(site), str(bad)]), "--task", "four_rooms", "--sub", "broken", cwd=tmp_path)
+    res = mlsh(os.pathsep.join([str(site), str(bad)]), "--task", "four_rooms", "--master", "reinforce", "--sub", "broken",
+               cwd=tmp_path)  # a numpy master: the error is the broken plugin's, with or without torch
     assert res.returncode == 2 and "'broken'" in res.stderr and "cannot be imported" in res.stderr

@@ -1,4 +1,4 @@
-"""What any JAX learner needs: networks, distributions, explicit PRNG keys, optax, state as numpy.
+"""What any JAX learner needs: networks, distributions, optax, state as numpy.
 
 Arrays cross module boundaries as numpy (STYLE.md); jax arrays live only inside a learner. Parameters
 are a flat ``{name: array}`` dict with the names and layouts of the torch backend's ``state_dict``
@@ -10,8 +10,8 @@ move between backends unchanged. Everything random takes an explicit ``numpy.ran
 JAX runs on the CPU unless the user chose otherwise (``JAX_PLATFORMS`` is only set if unset): the
 networks are tiny and the rollout is numpy, so a GPU would only add transfers.
 
-The numpy pieces (the acting forward, sampling, running observation statistics) repeat the torch
-backend's on purpose: that module imports torch, and a jax learner must work where torch is absent.
+The numpy pieces (the acting forward, sampling, running observation statistics, seeds) come from
+``backends.common``, shared with the torch backend: the two learners act the same from the same state.
 """
 from __future__ import annotations
 
@@ -27,6 +27,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
+from backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,  # noqa: E402
+                             diag_gaussian_sample_numpy, numpy_mlp_forward, stack_mlps_numpy)  # noqa: E402
+
 __all__ = [
     "RunningMeanStd", "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
     "categorical_sample_numpy", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
@@ -36,7 +39,6 @@ __all__ = [
 ]
 
 Params = dict[str, jax.Array]  # torch names and layouts: "<net>.<i>.weight" (out, in), "<net>.<i>.bias" (out,)
-NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per layer
 
 
 # ---------------------------------------------------------------------------------------------- threads
@@ -67,14 +69,6 @@ def configure_threads(num_threads: int = 1) -> bool:
         return False
     os.environ["XLA_FLAGS"] = f"{flags} {_EIGEN_SINGLE}".strip()
     return True
-
-
-# ---------------------------------------------------------------------------------------------- RNG
-
-def derive_seeds(seed: int, n: int) -> list[int]:
-    """``n`` independent 63-bit seeds from one (the torch backend's derivation, so the streams match)."""
-    states = np.random.SeedSequence(seed).generate_state(n, dtype=np.uint64)
-    return [int(s >> np.uint64(1)) for s in states]
 
 
 # ---------------------------------------------------------------------------------------------- networks
@@ -122,33 +116,6 @@ def numpy_layers(params: Mapping[str, np.ndarray], prefix: str, depth: int) -> N
     """An MLP's layers as float32 (W.T, b) pairs for ``numpy_mlp_forward``."""
     return [(np.ascontiguousarray(np.asarray(params[w], np.float32).T), np.asarray(params[b], np.float32))
             for w, b in linear_names(prefix, depth)]
-
-
-def numpy_mlp_forward(layers: NumpyLayers, x: np.ndarray, activation: Callable[[np.ndarray], np.ndarray] = np.tanh
-                      ) -> np.ndarray:
-    """Forward in numpy: ~5 µs on a few rows, against ~40 µs for dispatching a jitted call."""
-    *hidden, (w_out, b_out) = layers
-    for w, b in hidden:
-        x = x @ w
-        x += b
-        x = activation(x)
-    x = x @ w_out
-    x += b_out
-    return x
-
-
-def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
-    """Two same-depth MLPs on one input as one (first layers side by side, then block-diagonal):
-    output ``[out_a, out_b]``, half the numpy calls; worth it up to ~16 rows."""
-    if len(a) != len(b):
-        raise ValueError(f"cannot stack MLPs of depths {len(a)} and {len(b)}")
-    (wa, ba), (wb, bb) = a[0], b[0]
-    layers = [(np.ascontiguousarray(np.concatenate([wa, wb], axis=1)), np.concatenate([ba, bb]))]
-    for (wa, ba), (wb, bb) in zip(a[1:], b[1:]):
-        w = np.zeros((wa.shape[0] + wb.shape[0], wa.shape[1] + wb.shape[1]), dtype=np.float32)
-        w[:wa.shape[0], :wa.shape[1]], w[wa.shape[0]:, wa.shape[1]:] = wa, wb
-        layers.append((w, np.concatenate([ba, bb])))
-    return layers
 
 
 def params_to_numpy(params: Mapping[str, Any]) -> dict[str, np.ndarray]:
@@ -205,18 +172,6 @@ def diag_gaussian_log_prob_entropy(mean: jax.Array, log_std: jax.Array, actions:
     log_prob = (-0.5 * jnp.square(z) - log_std - _HALF_LOG_2PI).sum(-1)
     entropy = jnp.broadcast_to((0.5 + _HALF_LOG_2PI + log_std).sum(), log_prob.shape)
     return log_prob, entropy
-
-
-def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One int64 sample per row by inverse CDF from one uniform per row (the torch backend's draws)."""
-    cdf = np.exp(logits - logits.max(axis=-1, keepdims=True)).cumsum(axis=-1)
-    u = rng.random(logits.shape[0])[:, None] * cdf[:, -1:]
-    return np.minimum((cdf <= u).sum(axis=-1, dtype=np.int64), logits.shape[-1] - 1)
-
-
-def diag_gaussian_sample_numpy(mean: np.ndarray, std: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """mean + std * ε with ε ~ N(0, I) from ``rng``, float32, unclipped."""
-    return (mean + std * rng.standard_normal(mean.shape, dtype=np.float32)).astype(np.float32, copy=False)
 
 
 # ---------------------------------------------------------------------------------------------- optimisation
@@ -278,49 +233,3 @@ def adam_state_from_numpy(template: Any, moments: Mapping[str, Any]) -> Any:
                                  mu={k: jnp.asarray(v) for k, v in mu.items()},
                                  nu={k: jnp.asarray(v) for k, v in nu.items()})
     return tuple(new if isinstance(s, optax.ScaleByAdamState) else s for s in template)
-
-
-# ---------------------------------------------------------------------------------------------- observation statistics
-
-class RunningMeanStd:
-    """Running mean and variance of observations (parallel update of Chan et al.), normalising to ±clip.
-
-    The torch backend's statistics, number for number (a checkpoint's ``obs_rms`` loads into either).
-    """
-
-    def __init__(self, shape: tuple[int, ...], epsilon: float = 1e-4) -> None:
-        self.mean = np.zeros(shape, dtype=np.float64)
-        self.var = np.ones(shape, dtype=np.float64)
-        self.count = float(epsilon)  # a pseudo-count keeps the first update from dividing by zero
-        self._refresh()
-
-    def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=np.float64).reshape((-1,) + self.mean.shape)
-        if x.shape[0] == 0:
-            return
-        batch_mean, batch_var, batch_count = x.mean(axis=0), x.var(axis=0), float(x.shape[0])
-        delta = batch_mean - self.mean
-        total = self.count + batch_count
-        self.mean = self.mean + delta * (batch_count / total)
-        m2 = self.var * self.count + batch_var * batch_count + delta ** 2 * (self.count * batch_count / total)
-        self.var = m2 / total
-        self.count = total
-        self._refresh()
-
-    def normalize(self, x: np.ndarray, clip: float) -> np.ndarray:
-        x = (np.asarray(x, dtype=np.float32) - self._mean32) * self._inv_std32
-        np.maximum(x, -clip, out=x)  # not np.clip: its dispatch costs more than the work on a few rows
-        return np.minimum(x, clip, out=x)
-
-    def state(self) -> dict[str, Any]:
-        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": self.count}
-
-    def load_state(self, state: Mapping[str, Any]) -> None:
-        self.mean = np.array(state["mean"], dtype=np.float64).reshape(self.mean.shape)
-        self.var = np.array(state["var"], dtype=np.float64).reshape(self.var.shape)
-        self.count = float(state["count"])
-        self._refresh()
-
-    def _refresh(self) -> None:
-        self._mean32 = self.mean.astype(np.float32)
-        self._inv_std32 = (1.0 / np.sqrt(self.var + 1e-8)).astype(np.float32)

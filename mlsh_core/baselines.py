@@ -18,17 +18,8 @@ from mlsh_core.tasks import Task, TaskDistribution
 from mlsh_core.views import View, sub_policy_views
 
 
-class FixedChoice(Learner):
-    """A master that always chooses sub-policy ``choice`` and learns nothing (flat baselines, probes)."""
-
-    spec = LearnerSpec("fixed-choice", ("master",), (gym.spaces.Discrete,), "always the same sub-policy")
-
-    @classmethod
-    def default_config(cls, role: str) -> dict[str, Any]:
-        return {"choice": 0}
-
-    def act(self, obs, env_ids, training):
-        return np.full(obs.shape[0], self.config["choice"], dtype=np.int64), {}
+class _NonLearningMaster(Learner):
+    """A master baseline that learns nothing: no parameters, no update, no state beyond what it adds."""
 
     def update(self, view):
         return {}
@@ -46,7 +37,20 @@ class FixedChoice(Learner):
         pass
 
 
-class RandomChoice(Learner):
+class FixedChoice(_NonLearningMaster):
+    """A master that always chooses sub-policy ``choice`` and learns nothing (flat baselines, probes)."""
+
+    spec = LearnerSpec("fixed-choice", ("master",), (gym.spaces.Discrete,), "always the same sub-policy")
+
+    @classmethod
+    def default_config(cls, role: str) -> dict[str, Any]:
+        return {"choice": 0}
+
+    def act(self, obs, env_ids, training):
+        return np.full(obs.shape[0], self.config["choice"], dtype=np.int64), {}
+
+
+class RandomChoice(_NonLearningMaster):
     """A master that picks a uniformly random sub-policy at every macro step and learns nothing.
 
     The floor a learned master must beat: it scores the sub-policies without any task knowledge.
@@ -61,15 +65,6 @@ class RandomChoice(Learner):
 
     def act(self, obs, env_ids, training):
         return self._rng.integers(int(self.action_space.n), size=obs.shape[0]).astype(np.int64), {}
-
-    def update(self, view):
-        return {}
-
-    def parameters(self):
-        return {}
-
-    def load_parameters(self, params):
-        pass
 
     def state(self):
         return {"rng": self._rng.bit_generator.state}

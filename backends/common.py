@@ -11,10 +11,21 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-__all__ = ["NumpyLayers", "RunningMeanStd", "categorical_sample_numpy", "derive_seeds", "diag_gaussian_sample_numpy",
+__all__ = ["NumpyLayers", "RunningMeanStd", "policy_head_gain", "categorical_sample_numpy", "derive_seeds", "diag_gaussian_sample_numpy",
            "numpy_mlp_forward", "stack_mlps_numpy"]
 
 NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear
+
+
+def policy_head_gain(configured: Any, role: str, action_space: Any) -> float:
+    """The policy head's init gain: a number as configured, or for "auto" 1.0 for a Discrete sub-policy
+    (distinct random drifts break the symmetry between sub-policies) and 0.01 otherwise (a near-uniform
+    or near-zero-mean start, PPO's usual)."""
+    if configured == "auto":
+        import gymnasium as gym
+
+        return 1.0 if role == "sub" and isinstance(action_space, gym.spaces.Discrete) else 0.01
+    return float(configured)
 
 
 def derive_seeds(seed: int, n: int) -> list[int]:

@@ -61,8 +61,8 @@ def train_and_eval(master: str, sub: str, total_steps: int, seed: int, sub_opts:
 
 def flat_from_scratch(iterations: int, seed: int) -> dict:
     """(b): a PPO policy from scratch on each unseen goal, W iterations of D steps (the fresh master's budget)."""
-    from learners.ppo_torch import PPOTorch
-    from envs.four_rooms import FourRoomsTasks
+    from mlsh_learners.ppo_torch import PPOTorch
+    from mlsh_envs.four_rooms import FourRoomsTasks
 
     tasks = FourRoomsTasks()
     d = tasks.defaults
@@ -88,7 +88,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from envs.four_rooms import FourRoomsTasks
+    from mlsh_envs.four_rooms import FourRoomsTasks
 
     W, oracle = FourRoomsTasks.defaults.warmup, FourRoomsTasks().oracle_return()
     rows: dict[str, dict] = {}

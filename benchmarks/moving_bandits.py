@@ -54,7 +54,7 @@ FLAT_CONFIG = {"policy_init_gain": 0.01}
 
 def flat_baselines(trainer: MetaTrainer, train_steps: int, seed: int) -> dict[str, float]:
     """Single policy from scratch per unseen task, and a shared policy fine-tuned per unseen task."""
-    from learners.ppo_torch import PPOTorch
+    from mlsh_learners.ppo_torch import PPOTorch
 
     cfg, tasks = trainer.cfg, trainer.tasks
     oracle = tasks.oracle_return()

@@ -62,9 +62,9 @@ def main() -> None:
     a = p.parse_args()
     import torch
 
-    from learners.ppo_jax import PPOJax, _act_forward, _pad
-    from learners.ppo_torch import PPOTorch
-    from backends.jax import bucket
+    from mlsh_learners.ppo_jax import PPOJax, _act_forward, _pad
+    from mlsh_learners.ppo_torch import PPOTorch
+    from mlsh_backends.jax import bucket
 
     torch.set_num_threads(1)
     print(f"one update of {ROWS} rows, {CONFIG['epochs']} epochs, minibatch {CONFIG['minibatch_size']}, "
@@ -97,7 +97,7 @@ def main() -> None:
                 return np.asarray(head), np.asarray(value)
 
             def numpy_forward():
-                from backends.jax import numpy_mlp_forward
+                from mlsh_backends.jax import numpy_mlp_forward
                 layers = j._np_stacked if n <= 16 else None
                 if layers is not None:
                     return numpy_mlp_forward(layers, x)

@@ -211,7 +211,7 @@ def sb3_rate(tasks, seconds: float) -> Rate | str:
         from stable_baselines3.common.vec_env import DummyVecEnv
     except ImportError:
         return "not installed (pip install 'mlsh[bench]' or stable-baselines3)"
-    import envs  # noqa: F401  (registers the env ids)
+    import mlsh_envs  # noqa: F401  (registers the env ids)
 
     d = tasks.defaults
     E = d.envs_per_group

@@ -8,14 +8,14 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from envs.four_rooms import FourRoomsTasks
-from envs.key_door import KeyDoorTasks
-from envs.moving_bandits import MovingBanditsTasks
+from mlsh_envs.four_rooms import FourRoomsTasks
+from mlsh_envs.key_door import KeyDoorTasks
+from mlsh_envs.moving_bandits import MovingBanditsTasks
 
 _ENVS = {
-    "mlsh/MovingBandits-v0": ("envs.moving_bandits", "MovingBandits", 50),
-    "mlsh/KeyDoor-v0": ("envs.key_door", "KeyDoor", 100),
-    "mlsh/FourRooms-v0": ("envs.four_rooms", "FourRooms", 100),
+    "mlsh/MovingBandits-v0": ("mlsh_envs.moving_bandits", "MovingBandits", 50),
+    "mlsh/KeyDoor-v0": ("mlsh_envs.key_door", "KeyDoor", 100),
+    "mlsh/FourRooms-v0": ("mlsh_envs.four_rooms", "FourRooms", 100),
 }
 
 for _id, (_module, _name, _steps) in _ENVS.items():

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.base import Core, CoreEnv, CoreVectorEnv, blank, check_int_task, fill_disc, fill_rect
+from mlsh_envs.base import Core, CoreEnv, CoreVectorEnv, blank, check_int_task, fill_disc, fill_rect
 from mlsh_core.tasks import TaskDefaults, TaskDistribution
 
 LAYOUT = """\

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from envs.base import CoreEnv, CoreVectorEnv, fill_disc
-from envs.moving_bandits import MOVES, REACH2, SIZE, START, PointGoalCore, _PX, approach_action
+from mlsh_envs.base import CoreEnv, CoreVectorEnv, fill_disc
+from mlsh_envs.moving_bandits import MOVES, REACH2, SIZE, START, PointGoalCore, _PX, approach_action
 from mlsh_core.tasks import TaskDefaults, TaskDistribution
 
 KEY = 2  # index of the key among the drawn points (after the two goals)

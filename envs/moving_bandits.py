@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from envs.base import Core, CoreEnv, CoreVectorEnv, blank, check_int_task, fill_disc, fill_rect
+from mlsh_envs.base import Core, CoreEnv, CoreVectorEnv, blank, check_int_task, fill_disc, fill_rect
 from mlsh_core.tasks import TaskDefaults, TaskDistribution
 
 SIZE = 400.0
@@ -59,7 +59,7 @@ class PointGoalCore(Core):
 
     def __init__(self, num_envs: int, substeps: int = 1) -> None:
         super().__init__(num_envs)
-        from envs.physics import PointWorld  # pymunk only when an env is actually built
+        from mlsh_envs.physics import PointWorld  # pymunk only when an env is actually built
 
         E, P = self.num_envs, self.num_points
         self.world = PointWorld(E, size=SIZE, agent_radius=AGENT_RADIUS, substeps=substeps, max_move=STEP)

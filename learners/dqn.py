@@ -31,7 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from backends.torch import (configure_threads, derive_seeds, make_generator, mlp, mlp_forward, mlp_layers,
+from mlsh_backends.torch import (configure_threads, derive_seeds, make_generator, mlp, mlp_forward, mlp_layers,
                             mlp_numpy_layers, module_to_numpy, numpy_mlp_forward, numpy_to_module,
                             optimizer_state_from_numpy, optimizer_state_to_numpy, to_tensor)
 from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec

@@ -38,7 +38,8 @@ from typing import Any, Mapping, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state_to_numpy, bucket,
+from mlsh_backends.common import policy_head_gain
+from mlsh_backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state_to_numpy, bucket,
                           categorical_log_prob_entropy, categorical_sample_numpy, configure_threads, derive_seeds,
                           diag_gaussian_log_prob_entropy, diag_gaussian_sample_numpy, init_optimizer_state,
                           make_optimizer, mlp_apply, mlp_init, numpy_layers, numpy_mlp_forward, params_from_numpy,
@@ -200,7 +201,7 @@ class PPOJax(Learner):
             "adv_norm": "batch",
             "normalize_obs": not master,
             "obs_clip": 5.0,
-            "policy_init_gain": 0.01 if master else 1.0,
+            "policy_init_gain": "auto",  # 1.0 for a Discrete sub-policy, else 0.01
             "init_log_std": 0.0,  # Box only: state-independent log-std at the start
             "adam_eps": 1e-5,
             "num_threads": 1,
@@ -231,7 +232,7 @@ class PPOJax(Learner):
 
         init = np.random.default_rng(init_seed)
         params = {**mlp_init(init, [self._obs_dim, *hidden, self._num_outputs], "policy",
-                             out_gain=float(cfg["policy_init_gain"])),
+                             out_gain=policy_head_gain(cfg["policy_init_gain"], context.role, action_space)),
                   **mlp_init(init, [self._obs_dim, *hidden, 1], "value", out_gain=1.0)}
         if not self._discrete:
             params["log_std"] = np.full(self._num_outputs, float(cfg["init_log_std"]), np.float32)

@@ -27,7 +27,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_prob_entropy, categorical_sample_numpy,
+from mlsh_backends.common import policy_head_gain
+from mlsh_backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_prob_entropy, categorical_sample_numpy,
                             clip_grad_norm, configure_threads, derive_seeds, diag_gaussian_log_prob_entropy,
                             diag_gaussian_sample_numpy, generator_state_from_numpy, generator_state_to_numpy,
                             make_generator, mlp, mlp_forward, mlp_layers, mlp_numpy_layers, module_to_numpy,
@@ -70,11 +71,12 @@ class PPOTorch(Learner):
           Off for a master by default: a master lives for one task, and a normaliser started from its
           first batch keeps shifting its inputs while it should be committing (on Moving Bandits a fresh
           master reached 0.85 of the oracle over 9 iterations with it, 0.93 without; docs/results.md).
-        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer. 0.01 (CleanRL) starts a
-          policy near-uniform: right for a fresh master, but sub-policies that all start uniform look
-          alike to their masters, and on Moving Bandits they often learned the same goal. A gain of 1
-          (the sub-policy default) gives each a distinct random drift to choose between, which breaks
-          the symmetry (docs/results.md).
+        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer; "auto" is 1.0 for a
+          sub-policy with Discrete actions and 0.01 otherwise. 0.01 (CleanRL) starts a policy
+          near-uniform: right for a fresh master, but Discrete sub-policies that all start uniform look
+          alike to their masters, and on Moving Bandits they often learned the same goal; a gain of 1
+          gives each a distinct random drift to choose between (docs/results.md). For Gaussian
+          sub-policies (the Ant) the usual 0.01 mean head learned faster and further (docs/results.md).
         - ``num_threads``: torch intra-op threads set at construction (<= 0 leaves torch's setting).
         """
         if role not in ROLES:
@@ -96,7 +98,7 @@ class PPOTorch(Learner):
             "adv_norm": "batch",
             "normalize_obs": not master,
             "obs_clip": 5.0,
-            "policy_init_gain": 0.01 if master else 1.0,
+            "policy_init_gain": "auto",  # 1.0 for a Discrete sub-policy, else 0.01
             "init_log_std": 0.0,  # Box only: state-independent log-std at the start
             "adam_eps": 1e-5,
             "num_threads": 1,
@@ -124,7 +126,7 @@ class PPOTorch(Learner):
 
         init = make_generator(init_seed)
         hidden = [int(h) for h in cfg["hidden_sizes"]]
-        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=float(cfg["policy_init_gain"]),
+        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=policy_head_gain(cfg["policy_init_gain"], context.role, action_space),
                           generator=init)
         self.value = mlp([self._obs_dim, *hidden, 1], out_gain=1.0, generator=init)
         # the update calls the networks functionally on these live parameters (no nn.Module call overhead)

@@ -14,21 +14,21 @@ from typing import Any
 
 BUILTIN = {
     "mlsh.learners": {
-        "ppo-torch": "learners.ppo_torch:PPOTorch",
-        "dqn": "learners.dqn:DQN",
-        "es": "learners.es:ES",
-        "ppo-jax": "learners.ppo_jax:PPOJax",
+        "ppo-torch": "mlsh_learners.ppo_torch:PPOTorch",
+        "dqn": "mlsh_learners.dqn:DQN",
+        "es": "mlsh_learners.es:ES",
+        "ppo-jax": "mlsh_learners.ppo_jax:PPOJax",
     },
     "mlsh.tasks": {
-        "moving_bandits": "envs.moving_bandits:MovingBanditsTasks",
-        "key_door": "envs.key_door:KeyDoorTasks",
-        "four_rooms": "envs.four_rooms:FourRoomsTasks",
-        "ant_twowalk": "envs.ant:AntTwowalkTasks",
-        "ant_maze": "envs.ant:AntMazeTasks",
-        "ant_obstacle": "envs.ant:AntObstacleTasks",
-        "ant_bandits": "envs.ant:AntBanditsTasks",
-        "humanoid_walk_crawl": "envs.humanoid:HumanoidWalkCrawlTasks",
-        "humanoid_combination": "envs.humanoid:HumanoidCombinationTasks",
+        "moving_bandits": "mlsh_envs.moving_bandits:MovingBanditsTasks",
+        "key_door": "mlsh_envs.key_door:KeyDoorTasks",
+        "four_rooms": "mlsh_envs.four_rooms:FourRoomsTasks",
+        "ant_twowalk": "mlsh_envs.ant:AntTwowalkTasks",
+        "ant_maze": "mlsh_envs.ant:AntMazeTasks",
+        "ant_obstacle": "mlsh_envs.ant:AntObstacleTasks",
+        "ant_bandits": "mlsh_envs.ant:AntBanditsTasks",
+        "humanoid_walk_crawl": "mlsh_envs.humanoid:HumanoidWalkCrawlTasks",
+        "humanoid_combination": "mlsh_envs.humanoid:HumanoidCombinationTasks",
     },
 }
 

@@ -12,8 +12,8 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-import envs.ant as ant  # noqa: E402
-from envs.ant import env as ant_env  # noqa: E402
+import mlsh_envs.ant as ant  # noqa: E402
+from mlsh_envs.ant import env as ant_env  # noqa: E402
 from mlsh_core import registry  # noqa: E402
 from mlsh_core.tasks import check_same_spaces  # noqa: E402
 
@@ -74,22 +74,74 @@ def test_observation_is_ant_v5_without_contact_forces():
     assert gym.make("mlsh/AntTwowalk-v0", observe_xy=True).observation_space.shape == (29,)
 
 
-def test_twowalk_reward_is_minus_the_distance_to_the_goal():
+def test_twowalk_reward_is_progress_toward_the_goal_minus_the_control_cost():
     env = gym.make("mlsh/AntTwowalk-v0")
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    for goal in ant.AntTwowalkTasks().task_set():
+        env.reset(seed=0, options={"task": goal})
+        before = math.hypot(*(u.agent_xy - np.asarray(goal)))
+        action = rng.uniform(-1.5, 1.5, 8)  # partly outside [-1, 1]: the cost is of the clipped action
+        _, r, _, _, info = env.step(action)
+        after = math.hypot(*(info["agent_xy"] - np.asarray(goal)))
+        clipped = np.clip(action, -1, 1)
+        assert r == pytest.approx((before - after) / u.dt - 0.1 * float(clipped @ clipped))
+        np.testing.assert_array_equal(info["agent_xy"], u.agent_xy)
+    env.reset()  # a reset without a task keeps the task
+    assert u.task == goal
+    with pytest.raises(ValueError, match="goal point"):
+        env.reset(options={"task": [1.0]})
+
+
+def test_progress_toward_the_goal_pays_and_away_costs():
+    env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0)
+    env.reset(seed=0, options={"task": [0.0, 10.0]})
+    place(env, 0.0, 0.0)
+    env.step(np.zeros(8))
+    u = env.unwrapped
+    place(env, 0.0, 0.5)  # 0.5 m toward the goal between two steps
+    u._last_distance = math.hypot(0.0, 10.0)
+    _, r, *_ = env.step(np.zeros(8))
+    assert r > 5.0  # about 0.5 m / 0.05 s
+    place(env, 0.0, -0.5)
+    _, r, *_ = env.step(np.zeros(8))
+    assert r < -10.0
+
+
+def test_twowalk_distance_reward_is_minus_the_distance():
+    env = gym.make("mlsh/AntTwowalk-v0", reward="distance")
     for goal in ant.AntTwowalkTasks().task_set():
         env.reset(seed=0, options={"task": goal})
         _, r, _, _, info = env.step(np.zeros(8, np.float32))
         d = math.hypot(*(info["agent_xy"] - np.asarray(goal)))
         assert r == pytest.approx(-d / 10.0)
-        np.testing.assert_array_equal(info["agent_xy"], env.unwrapped.agent_xy)
-    env.reset()  # a reset without a task keeps the task
-    assert env.unwrapped.task == goal
-    with pytest.raises(ValueError, match="goal point"):
-        env.reset(options={"task": [1.0]})
+    with pytest.raises(ValueError, match="reward must be one of"):
+        gym.make("mlsh/AntTwowalk-v0", reward="speed")
+    with pytest.raises(ValueError, match="ctrl_cost_weight"):
+        gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=-1.0)
+
+
+def test_a_fallen_ant_is_put_back_on_its_feet_at_its_xy():
+    env = gym.make("mlsh/AntTwowalk-v0")
+    env.reset(seed=0)
+    u = env.unwrapped
+    qpos = u.init_qpos.copy()
+    qpos[0:3] = (1.0, 2.0, 0.4)
+    qpos[3:7] = (0.0, 1.0, 0.0, 0.0)  # upside down
+    u.set_state(qpos, np.zeros(u.model.nv))
+    assert u.fallen()
+    _, _, terminated, truncated, info = env.step(np.zeros(8))
+    assert not (terminated or truncated) and info["falls"] == 1 and not u.fallen()
+    np.testing.assert_allclose(info["agent_xy"], (1.0, 2.0), atol=0.05)
+    off = gym.make("mlsh/AntTwowalk-v0", reset_when_fallen=False)
+    off.reset(seed=0)
+    off.unwrapped.set_state(qpos, np.zeros(u.model.nv))
+    _, _, _, _, info = off.step(np.zeros(8))
+    assert info["falls"] == 0 and off.unwrapped.fallen()
 
 
 def test_bandits_pays_for_the_correct_goal_only():
-    env = gym.make("mlsh/AntBandits-v0")
+    env = gym.make("mlsh/AntBandits-v0", reward="distance")
     for task, goal in enumerate(ant_env.BANDIT_GOALS):
         env.reset(seed=0, options={"task": task})
         place(env, *goal)

@@ -8,7 +8,7 @@ import pytest
 pytest.importorskip("torch")
 pytestmark = pytest.mark.torch
 
-from learners.dqn import DQN  # noqa: E402
+from mlsh_learners.dqn import DQN  # noqa: E402
 from mlsh_core.learner import LearnerContext, check_learner_fits  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 from mlsh_core.views import View  # noqa: E402

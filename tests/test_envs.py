@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import envs
-from envs import four_rooms, key_door, moving_bandits
+import mlsh_envs
+from mlsh_envs import four_rooms, key_door, moving_bandits
 from mlsh_core.tasks import TaskDistribution, check_same_spaces
 
 IDS = ["mlsh/MovingBandits-v0", "mlsh/KeyDoor-v0", "mlsh/FourRooms-v0"]
@@ -60,32 +60,32 @@ def test_check_env_unwrapped_and_made(env_id):
 def test_registration_is_idempotent_and_tasks_exported():
     import importlib
 
-    importlib.reload(envs)  # registering twice must not warn or fail
-    assert set(envs.TASKS) == {"moving_bandits", "key_door", "four_rooms"}
-    for name, cls in envs.TASKS.items():
+    importlib.reload(mlsh_envs)  # registering twice must not warn or fail
+    assert set(mlsh_envs.TASKS) == {"moving_bandits", "key_door", "four_rooms"}
+    for name, cls in mlsh_envs.TASKS.items():
         assert issubclass(cls, TaskDistribution) and cls.name == name and cls.env_id in IDS
-    d = envs.TASKS["moving_bandits"].defaults
+    d = mlsh_envs.TASKS["moving_bandits"].defaults
     assert (d.episode_length, d.macro_duration, d.num_subs, d.warmup, d.joint, d.rollout_steps, d.envs_per_group) == \
         (50, 10, 2, 9, 1, 2000, 40)
-    d = envs.TASKS["key_door"].defaults
+    d = mlsh_envs.TASKS["key_door"].defaults
     assert (d.episode_length, d.macro_duration, d.num_subs, d.warmup, d.joint, d.rollout_steps, d.envs_per_group) == \
         (100, 10, 3, 9, 1, 2000, 20)
-    d = envs.TASKS["four_rooms"].defaults
+    d = mlsh_envs.TASKS["four_rooms"].defaults
     assert (d.episode_length, d.macro_duration, d.num_subs, d.warmup, d.joint, d.rollout_steps, d.envs_per_group) == \
         (100, 25, 4, 20, 30, 2000, 20)
 
 
 def test_importing_envs_imports_neither_torch_jax_nor_pymunk():
-    code = "import sys, envs; print(sorted(m for m in ('torch', 'jax', 'pymunk') if m in sys.modules))"
+    code = "import sys, mlsh_envs; print(sorted(m for m in ('torch', 'jax', 'pymunk') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
 
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_vector_entry_point_is_native_same_step(env_id):
-    dist = envs.TASKS[NAMES[env_id]]()
+    dist = mlsh_envs.TASKS[NAMES[env_id]]()
     vec = dist.make_vec(3)
-    assert type(vec).__module__.startswith("envs.") and isinstance(vec, gym.vector.VectorEnv)
+    assert type(vec).__module__.startswith("mlsh_envs.") and isinstance(vec, gym.vector.VectorEnv)
     assert vec.metadata["autoreset_mode"] is SAME_STEP
     assert vec.max_episode_steps == LENGTH[env_id]
     assert vec.single_observation_space == dist.make_env().observation_space
@@ -98,7 +98,7 @@ def test_vector_entry_point_is_native_same_step(env_id):
 
 @pytest.mark.parametrize("env_id", IDS)
 def test_same_spaces_across_tasks(env_id):
-    check_same_spaces(envs.TASKS[NAMES[env_id]](), np.random.default_rng(0))
+    check_same_spaces(mlsh_envs.TASKS[NAMES[env_id]](), np.random.default_rng(0))
 
 
 # ----------------------------------------------------------------------------- determinism and equality
@@ -295,7 +295,7 @@ def test_four_rooms_slip_probability_is_one_third():
 
 
 def test_pymunk_walls_block_and_nothing_tunnels():
-    from envs.physics import PointWorld
+    from mlsh_envs.physics import PointWorld
 
     world = PointWorld(4)
     pos = np.array([[0.0, 200.0], [400.0, 200.0], [200.0, 0.0], [10.0, 400.0]])  # at walls; last off-lattice
@@ -334,7 +334,7 @@ def test_pushing_into_a_wall_through_the_env_stays_at_the_wall():
 
 
 def test_agents_in_one_space_do_not_collide_with_each_other():
-    from envs.physics import PointWorld
+    from mlsh_envs.physics import PointWorld
 
     world = PointWorld(2)
     pos = np.array([[200.0, 200.0], [220.0, 200.0]])
@@ -362,9 +362,9 @@ def test_approach_rule_enters_the_reach_disc_in_the_fewest_moves():
 
 def test_oracle_returns_are_cached_and_plausible():
     assert 43.5 < moving_bandits.oracle_return() < 44.2
-    assert moving_bandits.oracle_return() == envs.TASKS["moving_bandits"]().oracle_return()
-    assert 80 < envs.TASKS["key_door"]().oracle_return() < 90
-    r = envs.TASKS["four_rooms"]().oracle_return()
+    assert moving_bandits.oracle_return() == mlsh_envs.TASKS["moving_bandits"]().oracle_return()
+    assert 80 < mlsh_envs.TASKS["key_door"]().oracle_return() < 90
+    r = mlsh_envs.TASKS["four_rooms"]().oracle_return()
     per_goal = [four_rooms.oracle_return(g) for g in four_rooms.GOALS]
     assert r == pytest.approx(np.mean(per_goal)) and 30 < r < 70
     # a goal next to the start: one step to get there (2/3 + 1/12 chance), then stay as well as possible
@@ -449,7 +449,7 @@ def test_reset_without_task_keeps_the_current_task(env_id):
 
 @pytest.mark.parametrize("name", ["moving_bandits", "key_door", "four_rooms"])
 def test_task_samplers_cover_the_valid_tasks(name):
-    dist = envs.TASKS[name]()
+    dist = mlsh_envs.TASKS[name]()
     tasks = {dist.sample(np.random.default_rng(i)) for i in range(400)}
     if name == "four_rooms":
         assert four_rooms.START not in tasks and tasks <= set(four_rooms.GOALS) and len(tasks) > 90

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from learners.es import ES, centred_ranks
+from mlsh_learners.es import ES, centred_ranks
 from mlsh_core.learner import LearnerContext, check_learner_fits
 from mlsh_core.views import View
 

@@ -16,8 +16,8 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
-import envs.humanoid as humanoid  # noqa: E402
-from envs.humanoid import env as hum  # noqa: E402
+import mlsh_envs.humanoid as humanoid  # noqa: E402
+from mlsh_envs.humanoid import env as hum  # noqa: E402
 from mlsh_core import registry  # noqa: E402
 from mlsh_core.tasks import check_same_spaces  # noqa: E402
 
@@ -69,7 +69,7 @@ def test_env_checker_and_registration(env_id):
 
 
 def test_importing_the_task_module_does_not_import_mujoco():
-    code = "import sys, envs.humanoid; print('mujoco' in sys.modules)"
+    code = "import sys, mlsh_envs.humanoid; print('mujoco' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
 

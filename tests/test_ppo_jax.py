@@ -16,9 +16,9 @@ pytest.importorskip("jax")
 pytest.importorskip("optax")
 pytestmark = [pytest.mark.jax]
 
-import backends.jax as bj  # noqa: E402
-import learners.ppo_jax as ppo_jax  # noqa: E402
-from learners.ppo_jax import PPOJax  # noqa: E402
+import mlsh_backends.jax as bj  # noqa: E402
+import mlsh_learners.ppo_jax as ppo_jax  # noqa: E402
+from mlsh_learners.ppo_jax import PPOJax  # noqa: E402
 from mlsh_core import registry  # noqa: E402
 from mlsh_core.learner import LearnerContext, check_learner_fits  # noqa: E402
 from mlsh_core.views import View  # noqa: E402
@@ -93,7 +93,7 @@ def test_registered_and_fits_both_roles_and_spaces():
 @pytest.mark.torch
 def test_same_config_keys_and_defaults_as_ppo_torch():
     torch_or_skip()
-    from learners.ppo_torch import PPOTorch
+    from mlsh_learners.ppo_torch import PPOTorch
 
     for role in ("master", "sub"):
         assert PPOJax.default_config(role) == PPOTorch.default_config(role)
@@ -133,7 +133,7 @@ def test_bucket_grid():
 def test_act_and_update_equal_ppo_torch(role, space, config):
     """From the same parameters (through numpy), batch and minibatch order: the same act and the same update."""
     torch_or_skip()
-    from learners.ppo_torch import PPOTorch
+    from mlsh_learners.ppo_torch import PPOTorch
 
     reference, learner = make(PPOTorch, role, space, config, seed=3), make(PPOJax, role, space, config, seed=11)
     learner.load_parameters(reference.parameters())
@@ -169,7 +169,7 @@ def test_act_and_update_equal_ppo_torch(role, space, config):
 def test_parameters_and_state_move_between_backends():
     """ppo-torch -> ppo-jax -> ppo-torch parameters are exact; a ppo-torch state resumes in ppo-jax."""
     torch_or_skip()
-    from learners.ppo_torch import PPOTorch
+    from mlsh_learners.ppo_torch import PPOTorch
 
     role, space, config = CASES[1]
     t, j = make(PPOTorch, role, space, config, seed=4), make(PPOJax, role, space, config, seed=9)
@@ -195,7 +195,7 @@ def test_parameters_and_state_move_between_backends():
 def test_ppo_jax_state_resumes_in_ppo_torch(tmp_path):
     """The reverse: a ppo-jax state (through the real checkpoint format) continues as ppo-torch."""
     torch_or_skip()
-    from learners.ppo_torch import PPOTorch
+    from mlsh_learners.ppo_torch import PPOTorch
     from mlsh_core import checkpoint
 
     role, space, config = CASES[0]
@@ -267,7 +267,7 @@ def test_works_without_torch():
     code = """
 import sys; sys.modules['torch'] = None  # any torch import now fails
 import numpy as np, gymnasium as gym
-from learners.ppo_jax import PPOJax
+from mlsh_learners.ppo_jax import PPOJax
 from mlsh_core.learner import LearnerContext
 from mlsh_core.views import View
 ctx = LearnerContext('sub', 0, 4, 5, 1, 1, 40)

@@ -12,9 +12,9 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import backends.torch as bt  # noqa: E402
-import learners.ppo_torch as ppo_module  # noqa: E402
-from learners.ppo_torch import PPOTorch  # noqa: E402
+import mlsh_backends.torch as bt  # noqa: E402
+import mlsh_learners.ppo_torch as ppo_module  # noqa: E402
+from mlsh_learners.ppo_torch import PPOTorch  # noqa: E402
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits  # noqa: E402
 from mlsh_core.views import View, gae  # noqa: E402
 
@@ -84,7 +84,17 @@ def test_default_config_follows_the_paper() -> None:
         assert cfg["clip_vloss"] and cfg["obs_clip"] == 5.0
         assert tuple(cfg["hidden_sizes"]) == (64, 64)
     assert sub["normalize_obs"] and not master["normalize_obs"]  # a fresh master commits faster unnormalised
-    assert master["policy_init_gain"] == 0.01 and sub["policy_init_gain"] == 1.0  # distinct sub-policies at start
+    assert master["policy_init_gain"] == sub["policy_init_gain"] == "auto"
+
+
+def test_auto_policy_head_gain_by_role_and_action_space() -> None:
+    from mlsh_backends.common import policy_head_gain
+
+    discrete, box = gym.spaces.Discrete(5), gym.spaces.Box(-1, 1, (8,))
+    assert policy_head_gain("auto", "sub", discrete) == 1.0  # distinct Discrete sub-policies at the start
+    assert policy_head_gain("auto", "sub", box) == 0.01  # Gaussian sub-policies: the usual near-zero mean
+    assert policy_head_gain("auto", "master", discrete) == 0.01
+    assert policy_head_gain(0.5, "sub", box) == 0.5
 
 
 def test_policy_init_gain_sets_the_spread_of_initial_action_preferences() -> None:

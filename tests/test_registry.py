@@ -25,7 +25,7 @@ def test_entry_point_plugins_are_found_and_duplicates_warn(monkeypatch):
         with pytest.warns(UserWarning, match="rogue"):
             names = registry.available("mlsh.learners")
         assert names["extra"] == "conftest:ScriptedLearner"
-        assert names["ppo-torch"] == "learners.ppo_torch:PPOTorch"  # the first registration wins
+        assert names["ppo-torch"] == "mlsh_learners.ppo_torch:PPOTorch"  # the first registration wins
         assert registry.load_learner("extra").spec.name == "scripted"
     finally:
         registry.available.cache_clear()
@@ -44,7 +44,7 @@ def test_a_plugin_that_fails_to_import_is_reported_not_raised(monkeypatch):
 
 
 def test_core_and_cli_help_import_neither_torch_nor_jax():
-    code = ("import sys, mlsh_core, mlsh_core.cli, envs\n"
+    code = ("import sys, mlsh_core, mlsh_core.cli, mlsh_envs\n"
             "import contextlib, io\n"
             "with contextlib.redirect_stdout(io.StringIO()):\n"
             "    try: mlsh_core.cli.main(['--help'])\n"

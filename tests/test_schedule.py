@@ -82,8 +82,8 @@ def test_group_state_round_trip_continues_identically():
 
 def test_balanced_task_sampling_deals_every_task_before_repeating():
     from mlsh_core.tasks import TaskSampler
-    from envs.four_rooms import FourRoomsTasks
-    from envs.moving_bandits import MovingBanditsTasks
+    from mlsh_envs.four_rooms import FourRoomsTasks
+    from mlsh_envs.moving_bandits import MovingBanditsTasks
 
     s = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0))
     draws = [s() for _ in range(10)]

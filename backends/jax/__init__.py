@@ -27,7 +27,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
-from backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,  # noqa: E402
+from mlsh_backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,  # noqa: E402
                              diag_gaussian_sample_numpy, numpy_mlp_forward, stack_mlps_numpy)  # noqa: E402
 
 __all__ = [

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 from torch.optim import optimizer as _optimizer_module
 
-from backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,
+from mlsh_backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,
                              diag_gaussian_sample_numpy, numpy_mlp_forward, stack_mlps_numpy)
 
 __all__ = [

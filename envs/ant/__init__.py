@@ -36,7 +36,7 @@ _ENVS = {
 
 for _id, (_name, _steps) in _ENVS.items():
     if _id not in gym.registry:
-        gym.register(id=_id, entry_point=f"envs.ant.env:{_name}", max_episode_steps=_steps)
+        gym.register(id=_id, entry_point=f"mlsh_envs.ant.env:{_name}", max_episode_steps=_steps)
 
 _TOTAL = 10_000_000  # about an hour per run at ~3k env steps/s through the whole loop on one core
 
@@ -84,7 +84,7 @@ class AntMazeTasks(TaskDistribution):
                             rollout_steps=2000, envs_per_group=2, total_steps=_TOTAL)
 
     def sample(self, rng: np.random.Generator) -> dict[str, list]:
-        from envs.ant.env import sample_maze  # needs mujoco, like every Ant env
+        from mlsh_envs.ant.env import sample_maze  # needs mujoco, like every Ant env
 
         return sample_maze(rng)
 

@@ -10,8 +10,19 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   AntBandits): the master infers the task from reward. Maze observes xy by default, since a master that
   does not know where it is cannot follow a maze; the others do not, so that φ learned on Twowalk
   sees the same 27 values on the obstacle course and does not depend on where in the world it is.
-- Termination: none; episodes end at the time limit (1000 steps, 2000 for the obstacle course).
-  Ant-v5's "healthy" termination would reward falling over when every reward is negative.
+- Reward (Twowalk, Bandits, Maze; ``reward="progress"``, the default): per step, the progress toward
+  the goal, (d_before - d_after) / dt in m/s, minus ``ctrl_cost_weight`` (0.1) * sum(a^2) of the
+  clipped action. d is the task's distance (straight-line; the maze's geodesic), so this is
+  potential-based shaping of -distance (Ng, Harada & Russell 1999: the optimal policies are those of
+  -distance), close to what the original code paid for its Ant movement task (velocity along the
+  goal's axis - 0.1 sum(a^2)). -distance itself changes by hundredths per step and gave PPO almost no
+  signal (an 8M-step Twowalk run learned no gait); it stays available as ``reward="distance"``
+  (-d / ``distance_scale`` per step). The obstacle course is sparse (1 per step in the goal region).
+- Termination: none; episodes end at the time limit (1000 steps, 2000 for the obstacle course), so
+  every macro step of the master is N env steps. A fallen ant (torso tilted past 90 degrees, which it
+  cannot recover from) is put back on its feet at its xy instead, with ``reset_when_fallen`` (on by
+  default; ``info["falls"]`` counts them per episode): what Ant-v5's "healthy" termination is for,
+  without ending the episode inside a macro step.
 - ``env.unwrapped.agent_xy`` and ``info["agent_xy"]`` (reset and step) give the torso's xy.
 - ``joint_reset_every=J``: every J steps the ant is put back in its initial pose (height,
   orientation, joints, zero velocity) at its current xy (the original's obstacle-course rule, so a
@@ -58,6 +69,8 @@ ENEMY_HIT_DISTANCE = 1.0  # m between enemy centre and torso centre
 KNOCKBACK_SPEED = 6.0  # m/s, horizontal, away from the enemy
 KNOCKBACK_LIFT = 2.0  # m/s, upward
 KNOCKBACK_COOLDOWN = 20  # steps (1 s) between two hits
+REWARDS = ("progress", "distance")
+CTRL_COST_WEIGHT = 0.1  # the original code's Ant movement task
 
 
 class AntEnv(MujocoEnv, utils.EzPickle):
@@ -70,12 +83,22 @@ class AntEnv(MujocoEnv, utils.EzPickle):
 
     def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera_name: str = "overview", observe_xy: bool | None = None,
-                 joint_reset_every: int | None = None, reset_noise_scale: float = 0.1) -> None:
+                 joint_reset_every: int | None = None, reset_noise_scale: float = 0.1,
+                 reward: str = "progress", ctrl_cost_weight: float = CTRL_COST_WEIGHT,
+                 reset_when_fallen: bool = True) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+        if not (isinstance(ctrl_cost_weight, (int, float)) and math.isfinite(ctrl_cost_weight) and ctrl_cost_weight >= 0):
+            raise ValueError(f"ctrl_cost_weight must be a finite number >= 0, got {ctrl_cost_weight!r}")
         utils.EzPickle.__init__(self, render_mode=render_mode, width=width, height=height, camera_name=camera_name,
                                 observe_xy=observe_xy, joint_reset_every=joint_reset_every,
-                                reset_noise_scale=reset_noise_scale)
+                                reset_noise_scale=reset_noise_scale, reward=reward,
+                                ctrl_cost_weight=ctrl_cost_weight, reset_when_fallen=reset_when_fallen)
+        self.reward_kind = reward
+        self.ctrl_cost_weight = float(ctrl_cost_weight)
+        self.reset_when_fallen = bool(reset_when_fallen)
         self.observe_xy = self.default_observe_xy if observe_xy is None else bool(observe_xy)
         self.joint_reset_every = self.default_joint_reset_every if joint_reset_every is None else int(joint_reset_every)
         if self.joint_reset_every < 0:
@@ -110,8 +133,19 @@ class AntEnv(MujocoEnv, utils.EzPickle):
     def _after_physics(self) -> None:
         """Rules applied after each env step's physics (the enemy)."""
 
-    def _reward(self) -> float:
+    def distance(self) -> float:
+        """The torso's distance to the goal (metres) that the reward is computed from."""
         raise NotImplementedError
+
+    def _reward(self, action: np.ndarray) -> float:
+        """Progress toward the goal minus the control cost, or -distance / ``distance_scale``."""
+        d = self.distance()
+        if self.reward_kind == "distance":
+            return -d / self.distance_scale
+        progress = (self._last_distance - d) / self.dt
+        self._last_distance = d
+        a = np.clip(action, -1.0, 1.0)
+        return progress - self.ctrl_cost_weight * float(a @ a)
 
     def _extra_info(self) -> dict[str, Any]:
         return {}
@@ -139,7 +173,9 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         qvel = self.init_qvel + noise * self.np_random.standard_normal(self.model.nv)
         self.set_state(qpos, qvel)
         self._steps = 0
+        self.falls = 0
         self._on_reset()
+        self._last_distance = self.distance()
         return self._get_obs()
 
     def _get_reset_info(self) -> dict[str, Any]:
@@ -156,10 +192,18 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         self._after_physics()
         if self.joint_reset_every and self._steps % self.joint_reset_every == 0:
             self.reset_joints()
+        elif self.reset_when_fallen and self.fallen():
+            self.reset_joints()
+            self.falls += 1
         obs = self._get_obs()
-        reward = self._reward()
-        info = {"agent_xy": self.agent_xy, **self._extra_info()}
+        reward = self._reward(a)
+        info = {"agent_xy": self.agent_xy, "falls": self.falls, **self._extra_info()}
         return obs, reward, False, False, info
+
+    def fallen(self) -> bool:
+        """The torso tilted past 90 degrees (its up axis points below the horizon)."""
+        _, qx, qy, _ = self.data.qpos[3:7]
+        return 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0
 
     def reset_joints(self) -> None:
         """Put the ant back in its initial pose, at rest, keeping its xy position."""
@@ -183,12 +227,12 @@ def _check_point(task: Any, what: str) -> list[float]:
 
 
 class AntTwowalkEnv(AntEnv):
-    """Walk to a goal point on the top edge or the right edge; reward -distance / ``distance_scale``.
+    """Walk to a goal point on the top edge or the right edge.
 
     Task: the goal [x, y] in metres (any finite point; the distribution uses the six points of
-    ``TWOWALK_OFFSETS`` along y = 10 and x = 10). With the default scale of 10 m (the edge distance),
-    a step pays about -1 at the start and 0 at the goal: per-step rewards of order 1 for PPO's value
-    function, since the core does not normalise rewards.
+    ``TWOWALK_OFFSETS`` along y = 10 and x = 10). Reward: progress toward the goal in m/s minus the
+    control cost (the module's docstring), or with ``reward="distance"`` -distance / ``distance_scale``
+    (10 m, the edge distance: about -1 per step at the start, 0 at the goal).
     """
 
     xml_file = "twowalk.xml"
@@ -216,16 +260,18 @@ class AntTwowalkEnv(AntEnv):
     def _apply_task(self) -> None:
         self.model.site_pos[self._goal_site, :2] = self._task
 
-    def _reward(self) -> float:
+    def distance(self) -> float:
         x, y = self.data.qpos[0:2]
-        return -math.hypot(x - self._task[0], y - self._task[1]) / self.distance_scale
+        gx, gy = self.goal_xy
+        return math.hypot(x - gx, y - gy)
 
 
 class AntBanditsEnv(AntTwowalkEnv):
     """The original code's AntBandits: two goals, (5, 0) and (0, 5); the task is the index of the
-    correct one (never observed). The original paid -distance / 3000 per step; we pay -distance / 5
-    (``distance_scale``, -1 per step at the start) for the reason given in AntTwowalkEnv. Both goals
-    are drawn; the correct one red, the other grey."""
+    correct one (never observed). The original paid -distance / 3000 per step; we pay progress toward
+    the correct goal minus the control cost, or with ``reward="distance"`` -distance / 5
+    (``distance_scale``, -1 per step at the start). Both goals are drawn; the correct one red, the
+    other grey."""
 
     def __init__(self, distance_scale: float = 5.0, **kwargs: Any) -> None:
         super().__init__(distance_scale=distance_scale, **kwargs)
@@ -251,11 +297,6 @@ class AntBanditsEnv(AntTwowalkEnv):
         self.model.site_pos[self._goal_site, :2] = BANDIT_GOALS[self._task]
         self.model.site_pos[self._other_site, :2] = BANDIT_GOALS[1 - self._task]
         self.model.site_rgba[self._other_site, 3] = 1.0
-
-    def _reward(self) -> float:
-        gx, gy = BANDIT_GOALS[self._task]
-        x, y = self.data.qpos[0:2]
-        return -math.hypot(x - gx, y - gy) / self.distance_scale
 
 
 # -- maze ----------------------------------------------------------------------------------------------
@@ -327,7 +368,8 @@ def sample_maze(rng: np.random.Generator, min_blocks: int = 4, max_blocks: int =
 class AntMazeEnv(AntEnv):
     """Reach the goal tile of a block maze; the maze (blocks and goal) is the task.
 
-    Reward: -(geodesic distance to the goal) / ``distance_scale`` (10 m) per step, where the geodesic
+    Reward: progress along the geodesic distance to the goal minus the control cost (the module's
+    docstring), or with ``reward="distance"`` -(geodesic distance) / ``distance_scale`` (10 m). The geodesic
     distance of a point p in tile t is ``offset[t] + |p - via[t]|``: in the goal tile, via is its
     centre and offset 0; elsewhere via is the midpoint of the edge into the neighbour one tile-step
     closer to the goal (by BFS over free tiles), and offset that neighbour's tile-steps times TILE
@@ -407,8 +449,8 @@ class AntMazeEnv(AntEnv):
         vx, vy = self._via[tile]
         return float(self._offset[tile] + math.hypot(xy[0] - vx, xy[1] - vy))
 
-    def _reward(self) -> float:
-        return -self.geodesic_distance(self.data.qpos[0:2]) / self.distance_scale
+    def distance(self) -> float:
+        return self.geodesic_distance(self.data.qpos[0:2])
 
     def _extra_info(self) -> dict[str, Any]:
         return {"at_goal": self.tile_of(self.data.qpos[0:2]) == tuple(self._task["goal"])}
@@ -474,7 +516,10 @@ class AntObstacleEnv(AntEnv):
         (x0, x1), (y0, y1) = GOAL_REGION
         return x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1
 
-    def _reward(self) -> float:
+    def distance(self) -> float:
+        return 0.0  # the course's reward is sparse: no distance is paid
+
+    def _reward(self, action: np.ndarray) -> float:
         return 1.0 if self.in_goal_region(self.data.qpos[0:2]) else 0.0
 
     def _extra_info(self) -> dict[str, Any]:

@@ -24,8 +24,8 @@ _DEFAULTS = TaskDefaults(episode_length=EPISODE_STEPS, macro_duration=200, num_s
                          rollout_steps=2000, envs_per_group=2, total_steps=10_000_000)
 
 _ENVS = {
-    "mlsh/HumanoidWalkCrawl-v0": "envs.humanoid.env:HumanoidWalkCrawlEnv",
-    "mlsh/HumanoidCombination-v0": "envs.humanoid.env:HumanoidCombinationEnv",
+    "mlsh/HumanoidWalkCrawl-v0": "mlsh_envs.humanoid.env:HumanoidWalkCrawlEnv",
+    "mlsh/HumanoidCombination-v0": "mlsh_envs.humanoid.env:HumanoidCombinationEnv",
 }
 for _id, _entry in _ENVS.items():
     if _id not in gym.registry:

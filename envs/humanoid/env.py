@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 from gymnasium import spaces, utils  # noqa: E402
 from gymnasium.envs.mujoco import MujocoEnv  # noqa: E402
 
-from envs.humanoid import DEFAULT_SWITCH_X
+from mlsh_envs.humanoid import DEFAULT_SWITCH_X
 
 ASSET = Path(__file__).parent / "assets" / "humanoid_course.xml"
 

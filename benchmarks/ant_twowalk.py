@@ -32,12 +32,12 @@ from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 def train(args: argparse.Namespace) -> tuple[float, int]:
     out = Path(args.out)
     if (out / "checkpoint.mlsh").exists():
-        trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps)
+        trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers)
     else:
         cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed,
                         total_steps=args.total_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
-                        task_opts=_key_values(args.task_opt, "--task-opt"))
+                        task_opts=_key_values(args.task_opt, "--task-opt"), env_workers=args.env_workers)
         trainer = MetaTrainer(cfg, out)
     start = time.perf_counter()
     try:
@@ -141,6 +141,7 @@ def main() -> None:
     p.add_argument("--joint", type=int, default=None)
     p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                    help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation)")
+    p.add_argument("--env-workers", type=int, default=0, help="processes stepping the envs (2 on a 2-core machine)")
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()

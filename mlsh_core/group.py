@@ -40,7 +40,8 @@ class Group:
     def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
                  steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
-                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
+                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None,
+                 make_vec: Callable[[int], Any] | None = None) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
         self.macro_duration = macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
@@ -49,7 +50,7 @@ class Group:
         self.new_tasks = new_tasks
         self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
-        self.env = tasks.make_vec(envs)
+        self.env = (make_vec or tasks.make_vec)(envs)  # make_vec: e.g. the env in a worker process
         self.env_ids = np.arange(envs, dtype=np.int64) + index * envs
         self.task_count = 0
         self.task: Task = None

@@ -14,6 +14,7 @@ from typing import Sequence
 import gymnasium as gym
 import numpy as np
 
+from mlsh_core.env_workers import RemoteVectorEnv
 from mlsh_core.learner import Learner
 
 
@@ -163,8 +164,14 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
             _assign(sub_extras, extras, t, rows, (T, E))
         obs_buf[t], act_buf[t], choice_buf[t], start_buf[t] = obs, actions, choice, need
         final_obs.clear()
+        for job, sl in zip(jobs, slices):  # envs in worker processes start stepping now, all at once
+            if isinstance(job.env, RemoteVectorEnv):
+                job.env.step_async(actions[sl])
         for job, sl in zip(jobs, slices):
-            o, r, te, tr, info = job.env.step(actions[sl])
+            if isinstance(job.env, RemoteVectorEnv):
+                o, r, te, tr, info = job.env.step_wait()
+            else:
+                o, r, te, tr, info = job.env.step(actions[sl])
             obs[sl], reward[sl], terminated[sl], truncated[sl] = o, r, te, tr
             d = te | tr
             if d.any():

@@ -7,6 +7,7 @@ updates). A group that has done W+U iterations on a task samples a new one and g
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import time
@@ -22,6 +23,7 @@ from mlsh_core.group import Group, GroupResult
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
 from mlsh_core.rollout import collect_rollouts
+from mlsh_core.env_workers import EnvWorkers
 from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
 from mlsh_core.views import SWITCH_MODES, View
 
@@ -49,6 +51,7 @@ class RunConfig:
     gamma: float = 0.99  # used by the core only for advantages across switches
     lam: float = 0.98
     checkpoint_every: int = 10
+    env_workers: int = 0  # processes stepping the groups' envs in parallel; 0: in the trainer's process
     master_opts: dict[str, Any] = field(default_factory=dict)
     sub_opts: dict[str, Any] = field(default_factory=dict)
     task_opts: dict[str, Any] = field(default_factory=dict)
@@ -70,6 +73,9 @@ class RunConfig:
             value = getattr(cfg, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if isinstance(cfg.env_workers, bool) or not isinstance(cfg.env_workers, int) or cfg.env_workers < 0:
+            raise ValueError(f"env_workers must be an integer >= 0 (0: step the envs in this process), "
+                             f"got {cfg.env_workers!r}")
         if not 0.0 <= cfg.random_choice_prob <= 1.0:
             raise ValueError(f"random_choice_prob must be in [0, 1], got {cfg.random_choice_prob}")
         if cfg.switch_mode not in SWITCH_MODES:
@@ -111,15 +117,21 @@ class MetaTrainer:
         self.subs = [self.make_sub(k, int(s.generate_state(1)[0] % 2**31))
                      for k, s in enumerate(sub_seeds.spawn(cfg.num_subs))]
         offsets = schedule.stagger_offsets(cfg.groups, cfg.warmup, cfg.joint, cfg.stagger)
+        self.env_workers = EnvWorkers(min(cfg.env_workers, cfg.groups)) if cfg.env_workers else None
         self.groups = [
             Group(g, self.tasks, self.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
                   macro_duration=cfg.macro_duration, warmup=cfg.warmup, joint=cfg.joint,
                   first_warmup=cfg.warmup + offsets[g], random_choice_prob=cfg.random_choice_prob,
                   switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
-                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler)
+                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler,
+                  make_vec=None if self.env_workers is None else functools.partial(self._remote_vec, g))
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0
+
+    def _remote_vec(self, group: int, num_envs: int) -> gym.vector.VectorEnv:
+        assert self.env_workers is not None
+        return self.env_workers.make_vec(self.tasks, num_envs, group)
 
     # -- learners ---------------------------------------------------------------------------------
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:
@@ -195,6 +207,9 @@ class MetaTrainer:
     def close(self) -> None:
         for g in self.groups:
             g.close()
+        if self.env_workers is not None:
+            self.env_workers.close()
+            self.env_workers = None
 
     # -- the loop ---------------------------------------------------------------------------------
     def train(self, on_iteration: Callable[[list[dict[str, Any]]], None] | None = None) -> None:

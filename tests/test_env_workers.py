@@ -1,0 +1,84 @@
+"""Env worker processes: a run's metrics do not depend on where its envs step; worker failures are clear."""
+import numpy as np
+import pytest
+
+from mlsh_core.env_workers import EnvWorkerError, EnvWorkers
+from mlsh_core.trainer import MetaTrainer, RunConfig
+from mlsh_envs.moving_bandits import MovingBanditsTasks
+
+
+def _rows(cfg: RunConfig) -> list[dict]:
+    rows: list[dict] = []
+    t = MetaTrainer(cfg)
+    try:
+        t.train(on_iteration=rows.extend)
+        subs = [s.parameters() for s in t.subs]
+    finally:
+        t.close()
+    return [{k: v for k, v in r.items() if k != "time"} for r in rows], subs
+
+
+@pytest.mark.torch
+def test_workers_give_the_same_run_as_the_local_envs():
+    pytest.importorskip("torch")
+    base = dict(task="moving_bandits", groups=3, warmup=1, joint=1, rollout_steps=200, envs_per_group=4,
+                total_steps=4 * 3 * 200, seed=5, master_opts={"epochs": 1}, sub_opts={"epochs": 1})
+    local, local_subs = _rows(RunConfig(**base))
+    remote, remote_subs = _rows(RunConfig(**base, env_workers=2))
+    assert len(local) == 12 and local == remote
+    assert any(k.startswith("sub0/") for r in local for k in r)  # φ was updated: the views travelled too
+    for a, b in zip(local_subs, remote_subs):
+        np.testing.assert_equal(a, b)
+
+
+def test_a_remote_vector_env_steps_like_the_local_one():
+    tasks = MovingBanditsTasks()
+    workers = EnvWorkers(2)
+    try:
+        remote = workers.make_vec(tasks, 3, group=1)
+        local = tasks.make_vec(3)
+        assert remote.single_observation_space == local.single_observation_space
+        assert remote.metadata["autoreset_mode"] == local.metadata["autoreset_mode"]
+        o1, _ = remote.reset(seed=7, options={"task": 1})
+        o2, _ = local.reset(seed=7, options={"task": 1})
+        np.testing.assert_array_equal(o1, o2)
+        rng = np.random.default_rng(0)
+        for _ in range(60):  # past an episode's end: same-step autoreset in both
+            a = rng.integers(5, size=3)
+            remote.step_async(a)
+            r1 = remote.step_wait()
+            r2 = local.step(a)
+            for x, y in zip(r1[:4], r2[:4]):
+                np.testing.assert_array_equal(x, y)
+        remote.close()
+        local.close()
+    finally:
+        workers.close()
+
+
+def test_an_env_error_in_a_worker_names_the_group_and_the_cause():
+    workers = EnvWorkers(1)
+    try:
+        env = workers.make_vec(MovingBanditsTasks(), 2, group=4)
+        with pytest.raises(EnvWorkerError, match="group 4.*task"):
+            env.reset(seed=0, options={"task": 7})  # not a Moving Bandits task
+    finally:
+        workers.close()
+
+
+def test_a_dead_worker_is_reported_not_waited_for():
+    workers = EnvWorkers(1)
+    try:
+        env = workers.make_vec(MovingBanditsTasks(), 2, group=0)
+        workers._procs[0].kill()
+        workers._procs[0].join()
+        with pytest.raises(EnvWorkerError, match="group 0"):
+            env.reset(seed=0)
+    finally:
+        workers.close()
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True, "2"])
+def test_env_workers_must_be_a_count(bad):
+    with pytest.raises(ValueError, match="env_workers"):
+        RunConfig(task="moving_bandits", env_workers=bad).resolved(MovingBanditsTasks())

@@ -19,6 +19,12 @@ Tasks (plain strings):
   body, its front edge ``SWITCH_GAP`` = 0.6 m behind the torso. The step that crosses the line is
   still scored and terminated by the walk rules (its motion was walking); the next one by crawl rules.
 
+Why these rewards: a velocity (progress) term with a control cost, as Humanoid-v5 and the original
+code's humanoid tasks pay, gives PPO a signal at every step; the alive bonus with termination on a
+fall is Humanoid-v5's (a humanoid that falls cannot get up, so an episode that goes on would only
+add steps without signal). The master's view stays correct: an episode that ends inside a macro step
+closes that macro step there, with the sum of its rewards so far.
+
 Velocities are of the centre of mass over one env step (dt = 0.015 s), as in Humanoid-v5. Every
 episode starts from the same standing pose (Humanoid-v5's, with its uniform ±0.01 noise on qpos and
 qvel), so the first observation does not depend on the task. No contact cost (Humanoid-v5's weight

@@ -257,17 +257,20 @@ def test_render_gives_a_frame_of_the_asked_size():
 
 
 @pytest.mark.torch
-def test_tiny_mlsh_run_on_twowalk_with_ppo_torch():
+@pytest.mark.parametrize("task", ["ant_twowalk", "ant_maze", "ant_obstacle", "ant_bandits"])
+def test_tiny_mlsh_run_with_ppo_torch(task):
     pytest.importorskip("torch")
     from mlsh_core.trainer import MetaTrainer, RunConfig
 
-    cfg = RunConfig(task="ant_twowalk", master="ppo-torch", sub="ppo-torch", groups=2, envs_per_group=1,
-                    rollout_steps=100, macro_duration=20, warmup=1, joint=1, total_steps=400, seed=0,
-                    task_opts={"max_episode_steps": 100})
+    cfg = RunConfig(task=task, master="ppo-torch", sub="ppo-torch", groups=2, envs_per_group=1,
+                    rollout_steps=60, macro_duration=20, warmup=1, joint=1, total_steps=240, seed=0,
+                    task_opts={"max_episode_steps": 60})
     trainer = MetaTrainer(cfg)
     rows = []
     trainer.train(on_iteration=rows.extend)
     trainer.close()
-    assert trainer.env_steps == 400
-    assert any(r["phase"] == "joint" for r in rows)
-    assert all(math.isfinite(r["episode_return_mean"]) and r["episode_return_mean"] < 0 for r in rows)
+    assert trainer.env_steps == 240
+    assert any(r["phase"] == "joint" for r in rows) and any(k.endswith("/policy_loss") and k.startswith("sub") for r in rows for k in r)
+    assert all(math.isfinite(r["episode_return_mean"]) for r in rows)
+    if task != "ant_obstacle":  # random actions pay the control cost and make little progress
+        assert all(r["episode_return_mean"] < 0 for r in rows)

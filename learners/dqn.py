@@ -42,7 +42,25 @@ class DQN(Learner):
     """Double DQN with a hard-updated target network, Huber loss, Adam, and a replay ratio."""
 
     spec = LearnerSpec(name="dqn", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete,),
-                       description="double DQN (replay, target network, epsilon-greedy), PyTorch")
+                       description="double DQN (replay, target network, epsilon-greedy), PyTorch",
+                       option_help={
+                           "lr": "Adam learning rate",
+                           "hidden_sizes": "hidden layer widths of the Q-network (tanh)",
+                           "gamma": "discount per env step (a macro transition of N steps is discounted by gamma^N)",
+                           "batch_size": "rows per gradient step",
+                           "buffer_size": "replay buffer rows (oldest overwritten)",
+                           "learning_starts": "rows in the buffer before the first gradient step",
+                           "replay_ratio": "sampled rows per new transition: ceil(replay_ratio * new / batch_size) "
+                                           "gradient steps per update",
+                           "target_update_interval": "gradient steps between hard copies into the target network",
+                           "eps_start": "exploration rate at the first act",
+                           "eps_final": "exploration rate after the decay (and when acting with training=False)",
+                           "exploration_updates": "update calls of the linear epsilon decay (0: a quarter of W)",
+                           "max_grad_norm": "clip the gradient norm to this (<= 0: no clipping)",
+                           "huber_delta": "Huber loss threshold",
+                           "adam_eps": "Adam epsilon",
+                           "num_threads": "torch intra-op threads set at construction (<= 0 leaves torch's setting)",
+                       })
 
     # ------------------------------------------------------------------------------------------ config
 

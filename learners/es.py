@@ -52,7 +52,19 @@ class ES(Learner):
     """Antithetic Gaussian ES with centred-rank fitness shaping and Adam on the mean; deterministic policy."""
 
     spec = LearnerSpec(name="es", roles=("sub",), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
-                       description="evolution strategies (antithetic, centred ranks, Adam), numpy only")
+                       description="evolution strategies (antithetic, centred ranks, Adam), numpy only",
+                       option_help={
+                           "lr": "Adam step size on the mean parameters",
+                           "noise_std": "sigma of the antithetic Gaussian perturbations",
+                           "weight_decay": "L2 decay of the mean parameters per update",
+                           "hidden_sizes": "hidden layer widths (tanh); [] is a linear policy",
+                           "fitness": "'segment': mean reward per step while this sub-policy was in control; "
+                                      "'episode': the env's whole return",
+                           "stochastic": "Discrete: sample from the softmax instead of the argmax",
+                           "adam_beta1": "Adam beta1", "adam_beta2": "Adam beta2", "adam_eps": "Adam epsilon",
+                           "output_init_scale": "normalised-column init scale of the last layer",
+                           "envs_per_member": "consecutive env ids that act with the same population member",
+                       })
 
     # ------------------------------------------------------------------------------------------ config
 

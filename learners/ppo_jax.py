@@ -44,14 +44,15 @@ from mlsh_backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state
                           diag_gaussian_log_prob_entropy, diag_gaussian_sample_numpy, init_optimizer_state,
                           make_optimizer, mlp_apply, mlp_init, numpy_layers, numpy_mlp_forward, params_from_numpy,
                           params_to_numpy, stack_mlps_numpy)
-from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
+from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
 from mlsh_core.views import View, gae
+from mlsh_learners import ppo_common
+from mlsh_learners.ppo_common import ADV_NORM_MODES
 
 import jax  # noqa: E402  (after backends.jax, which picks the CPU platform unless the user chose one)
 import jax.numpy as jnp  # noqa: E402
 import optax  # noqa: E402
 
-ADV_NORM_MODES = ("batch", "minibatch", "none")
 _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is fastest (as in ppo-torch)
 LOG_RATIO_BOUND = 20.0  # as ppo-torch's: exp of a larger log ratio overflows float32 (a replaced master choice)
 # An update compiles in seconds, an act call in a fraction: the update pads to a coarse grid (<= 50% padding,
@@ -172,40 +173,17 @@ class PPOJax(Learner):
     """PPO with separate policy and value MLPs; categorical (Discrete) or diagonal Gaussian (Box) policy."""
 
     spec = LearnerSpec(name="ppo-jax", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
-                       description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act")
+                       description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act",
+                       option_help={**ppo_common.OPTION_HELP, "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax computation in the process); other values leave XLA as it is"})
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:
-        """ppo-torch's options and defaults, with the same meaning (see ``PPOTorch.default_config``).
-
-        Except ``num_threads``: 1 (the default) asks XLA for single-threaded CPU kernels, which XLA can
-        only take before its CPU backend starts (the first jax computation in the process); any other
-        value, or a later learner, leaves XLA's threading as it is (``backends.jax.configure_threads``).
+        """ppo-torch's options and defaults, with the same meaning (``ppo_common``), except ``num_threads``:
+        1 (the default) asks XLA for single-threaded CPU kernels, which XLA can only take before its CPU
+        backend starts (the first jax computation in the process); any other value, or a later learner,
+        leaves XLA's threading as it is (``mlsh_backends.jax.configure_threads``).
         """
-        if role not in ROLES:
-            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
-        master = role == "master"
-        return {
-            "lr": 0.01 if master else 3e-4,
-            "hidden_sizes": (64, 64),
-            "epochs": 10,
-            "minibatch_size": 64 if master else 0,
-            "num_minibatches": 15,
-            "clip_coef": 0.2,
-            "clip_vloss": True,
-            "ent_coef": 0.0,
-            "vf_coef": 0.5,
-            "max_grad_norm": 0.5,  # <= 0 disables clipping
-            "gamma": 0.99,
-            "lam": 0.98,
-            "adv_norm": "batch",
-            "normalize_obs": not master,
-            "obs_clip": 5.0,
-            "policy_init_gain": "auto",  # 1.0 for a Discrete sub-policy, else 0.01
-            "init_log_std": 0.0,  # Box only: state-independent log-std at the start
-            "adam_eps": 1e-5,
-            "num_threads": 1,
-        }
+        return ppo_common.default_config(role)
 
     def __init__(self, observation_space: gym.Space, action_space: gym.Space, context: LearnerContext,
                  config: Mapping[str, Any], seed: int) -> None:

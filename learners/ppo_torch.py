@@ -34,10 +34,11 @@ from mlsh_backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_p
                             make_generator, mlp, mlp_forward, mlp_layers, mlp_numpy_layers, module_to_numpy,
                             numpy_mlp_forward, numpy_to_module, optimizer_state_from_numpy,
                             optimizer_state_to_numpy, stack_mlps_numpy, to_numpy, to_tensor)
-from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
+from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
 from mlsh_core.views import View, gae
+from mlsh_learners import ppo_common
+from mlsh_learners.ppo_common import ADV_NORM_MODES
 
-ADV_NORM_MODES = ("batch", "minibatch", "none")
 _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is faster (see stack_mlps_numpy)
 # |log ratio| bound before exp: a randomly replaced master choice can have log-prob ~ -100 under a committed
 # master; once the update raises it by > 88, exp overflows float32 and the clipped loss of a negative
@@ -49,60 +50,15 @@ class PPOTorch(Learner):
     """PPO with separate policy and value MLPs; categorical (Discrete) or diagonal Gaussian (Box) policy."""
 
     spec = LearnerSpec(name="ppo-torch", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
-                       description="PPO (clip, GAE, value clipping), PyTorch; numpy forward for acting")
+                       description="PPO (clip, GAE, value clipping), PyTorch; numpy forward for acting",
+                       option_help=ppo_common.OPTION_HELP)
 
     # ------------------------------------------------------------------------------------------ config
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:
-        """Every hyperparameter, overridable by ``--master-opt``/``--sub-opt``.
-
-        - ``lr``: Adam learning rate (paper: master 0.01, sub-policies 3e-4; the original code had 3e-5).
-        - ``minibatch_size`` > 0: minibatches of about that size (the master's 64); otherwise the batch is
-          split into ``num_minibatches`` (the sub-policies' 15). Either way each epoch uses every row
-          once: n rows become round(n / minibatch_size) near-equal minibatches, never a tiny remainder.
-        - ``vf_coef`` 0.5 on a value loss that already has the factor 1/2 (CleanRL's convention). The
-          networks are separate, so with Adam it matters only through the joint gradient-norm clip.
-        - ``clip_vloss``: clip the value change to ±``clip_coef`` around the update's old values and take
-          the worse of clipped and unclipped errors (the original's value clipping).
-        - ``adv_norm``: "batch" standardises advantages over the whole view once (the original, from
-          baselines' pposgd), "minibatch" per minibatch (CleanRL), "none" leaves them raw.
-        - ``normalize_obs``: running mean/std of observations, clipped to ±``obs_clip`` (the original).
-          Off for a master by default: a master lives for one task, and a normaliser started from its
-          first batch keeps shifting its inputs while it should be committing (on Moving Bandits a fresh
-          master reached 0.85 of the oracle over 9 iterations with it, 0.93 without; docs/results.md).
-        - ``policy_init_gain``: orthogonal-init gain of the policy's last layer; "auto" is 1.0 for a
-          sub-policy with Discrete actions and 0.01 otherwise. 0.01 (CleanRL) starts a policy
-          near-uniform: right for a fresh master, but Discrete sub-policies that all start uniform look
-          alike to their masters, and on Moving Bandits they often learned the same goal; a gain of 1
-          gives each a distinct random drift to choose between (docs/results.md). For Gaussian
-          sub-policies (the Ant) the usual 0.01 mean head learned faster and further (docs/results.md).
-        - ``num_threads``: torch intra-op threads set at construction (<= 0 leaves torch's setting).
-        """
-        if role not in ROLES:
-            raise ValueError(f"role must be one of {ROLES}, got {role!r}")
-        master = role == "master"
-        return {
-            "lr": 0.01 if master else 3e-4,
-            "hidden_sizes": (64, 64),
-            "epochs": 10,
-            "minibatch_size": 64 if master else 0,
-            "num_minibatches": 15,
-            "clip_coef": 0.2,
-            "clip_vloss": True,
-            "ent_coef": 0.0,
-            "vf_coef": 0.5,
-            "max_grad_norm": 0.5,  # <= 0 disables clipping
-            "gamma": 0.99,
-            "lam": 0.98,
-            "adv_norm": "batch",
-            "normalize_obs": not master,
-            "obs_clip": 5.0,
-            "policy_init_gain": "auto",  # 1.0 for a Discrete sub-policy, else 0.01
-            "init_log_std": 0.0,  # Box only: state-independent log-std at the start
-            "adam_eps": 1e-5,
-            "num_threads": 1,
-        }
+        """Every hyperparameter, overridable by ``--master-opt``/``--sub-opt`` (``ppo_common``)."""
+        return ppo_common.default_config(role)
 
     # ------------------------------------------------------------------------------------------ network
 

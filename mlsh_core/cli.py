@@ -1,25 +1,59 @@
-"""The ``mlsh`` command: train (the default), ``list``, ``eval``, ``render``.
+"""The ``mlsh`` command: ``train`` (the default: ``mlsh --task X`` is ``mlsh train --task X``), ``list``,
+``eval`` and ``render``.
 
-Imports stay light: torch or jax load only when a learner that needs them is asked for.
+Every command checks its input before it starts working: bad input (a usage error) exits with status 2
+and one line naming the problem. An error in the work itself is a bug or a broken environment and keeps
+its traceback; a non-finite reward or loss stops training with status 1. Imports stay light: torch or
+jax load only when a learner that needs them is asked for.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import dataclasses
 import json
+import shutil
 import sys
+import textwrap
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
+
+from mlsh_core import __version__
+from mlsh_core.tasks import SAMPLING_MODES
+from mlsh_core.trainer import RunConfig
+from mlsh_core.views import SWITCH_MODES
 
 EXIT_USAGE = 2
 EXIT_TRAINING = 1
+RUN_DEFAULTS = RunConfig()
+# RunConfig fields set by a flag of their own; the learner and task options come through --*-opt KEY=VALUE
+OPTION_FIELDS = {"master_opt": "master_opts", "sub_opt": "sub_opts", "task_opt": "task_opts"}
 
 
-def _key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
+class UsageError(Exception):
+    """Bad input: reported as one line with exit status 2."""
+
+
+@contextlib.contextmanager
+def usage_errors() -> Iterator[None]:
+    """Errors raised while a command checks its input and builds what it needs are usage errors."""
+    from mlsh_core.checkpoint import CheckpointError
+    from mlsh_core.extras import MissingExtraError
+    from mlsh_core.registry import UnknownNameError
+
+    try:
+        yield
+    except (UnknownNameError, CheckpointError, MissingExtraError, ValueError, FileNotFoundError) as exc:
+        raise UsageError(str(exc)) from exc
+
+
+def key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` strings as a dict, each value parsed as JSON where it is JSON (else kept a string)."""
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, raw = item.partition("=")
         if not sep or not key:
-            raise ValueError(f"{flag} takes KEY=VALUE, got {item!r}")
+            raise UsageError(f"{flag} takes KEY=VALUE, got {item!r}")
         try:
             out[key] = json.loads(raw)
         except json.JSONDecodeError:
@@ -27,65 +61,162 @@ def _key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
     return out
 
 
-def train_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="mlsh", description="Meta Learning Shared Hierarchies. Trains by default; "
-        "other commands: 'mlsh list' (learners and tasks), 'mlsh eval --run DIR' (fresh masters on unseen tasks), "
-        "'mlsh render --run DIR' (a video, or pictures of the sub-policies).")
-    p.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
-    p.add_argument("--master", default="ppo-torch", help="learner for the master (default ppo-torch)")
-    p.add_argument("--sub", default="ppo-torch", help="learner for the sub-policies (default ppo-torch)")
-    p.add_argument("--num-subs", type=int, help="K, number of sub-policies (default: the task's)")
-    p.add_argument("--macro-duration", type=int, help="N, env steps per master decision (default: the task's)")
-    p.add_argument("--warmup", type=int, help="W, master-only iterations per task (default: the task's)")
-    p.add_argument("--joint", type=int, help="U, joint iterations per task (default: the task's)")
-    p.add_argument("--rollout-steps", type=int, help="D, env steps per group per iteration (default: the task's)")
-    p.add_argument("--groups", type=int, default=8, help="G, groups each on its own task (default 8)")
-    p.add_argument("--envs-per-group", type=int, help="E, envs in each group's vector env (default: the task's)")
-    p.add_argument("--total-steps", type=int, help="stop after this many env steps in all (default: the task's)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--random-choice-prob", type=float, default=0.1,
-                   help="probability a master choice is replaced by a random sub-policy (default 0.1, as the original)")
-    p.add_argument("--switch-mode", choices=("truncate", "across"), default="truncate",
-                   help="sub-policy advantages: cut at a switch (truncate) or run across it as the original did")
-    p.add_argument("--no-stagger", action="store_true", help="start every group's warmup together")
-    p.add_argument("--task-sampling", choices=("balanced", "independent"), default="balanced",
-                   help="balanced: deal tasks from a shuffled deck so groups starting together differ (default)")
-    p.add_argument("--master-opt", action="append", metavar="KEY=VALUE", help="master hyperparameter, repeatable")
-    p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy hyperparameter, repeatable")
-    p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
-                   help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
-    p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (default 10)")
-    p.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
-    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
-    p.add_argument("--eval-tasks", type=int, default=0, help="after training, evaluate on this many unseen tasks")
-    p.add_argument("--eval-iterations", type=int, help="master iterations per unseen task (default: W)")
+def _default(name: str) -> str:
+    value = getattr(RUN_DEFAULTS, name)
+    return "the task's" if value is None else str(value)
+
+
+# ---------------------------------------------------------------------------------------------- parsers
+
+def add_train_arguments(p: argparse.ArgumentParser) -> None:
+    """The train flags. Their defaults are RunConfig's (argparse keeps a flag out of the namespace unless
+    it is given, so what the user set is known)."""
+    p.set_defaults(func=cmd_train)
+    run = p.add_argument_group("the run (defaults: RunConfig; 'the task's': the task's paper settings)")
+    run.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
+    run.add_argument("--master", help=f"learner for the master (default {_default('master')})")
+    run.add_argument("--sub", help=f"learner for the sub-policies (default {_default('sub')})")
+    for name, letter, what in (("num_subs", "K", "number of sub-policies"),
+                               ("macro_duration", "N", "env steps per master decision"),
+                               ("warmup", "W", "master-only iterations per task"),
+                               ("joint", "U", "joint iterations per task"),
+                               ("rollout_steps", "D", "env steps per group per iteration"),
+                               ("groups", "G", "groups, each on its own task"),
+                               ("envs_per_group", "E", "envs in each group's vector env"),
+                               ("total_steps", None, "stop after this many env steps in all"),
+                               ("seed", None, "seed of the whole run"),
+                               ("checkpoint_every", None, "iterations between checkpoints")):
+        label = f"{letter}, {what}" if letter else what
+        run.add_argument("--" + name.replace("_", "-"), type=int, dest=name, metavar=letter or "INT",
+                         help=f"{label} (default {_default(name)})")
+    run.add_argument("--random-choice-prob", type=float, metavar="P",
+                     help="probability that a master choice is replaced by a random sub-policy "
+                          f"(default {_default('random_choice_prob')}, as the original)")
+    run.add_argument("--switch-mode", choices=SWITCH_MODES,
+                     help="sub-policy advantages: cut at a switch (truncate) or run across it as the original "
+                          f"did (default {_default('switch_mode')})")
+    run.add_argument("--no-stagger", dest="stagger", action="store_false",
+                     help="start every group's warmup together (default: staggered)")
+    run.add_argument("--task-sampling", choices=SAMPLING_MODES,
+                     help="balanced: deal tasks from a shuffled deck so groups starting together differ "
+                          f"(default {_default('task_sampling')})")
+    run.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
+                     help="master option, repeatable (see 'mlsh list --options LEARNER')")
+    run.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy option, repeatable")
+    run.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
+                     help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
+    io = p.add_argument_group("files and evaluation")
+    io.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
+    io.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
+    io.add_argument("--eval-tasks", type=int, metavar="T",
+                    help="after training, evaluate fresh masters on T unseen tasks (default: none)")
+    io.add_argument("--eval-iterations", type=int, metavar="I", help="master iterations per unseen task (default: W)")
+
+
+def add_eval_arguments(p: argparse.ArgumentParser) -> None:
+    from mlsh_core.evaluation import EVAL_SEED, EVAL_TASKS
+
+    p.set_defaults(func=cmd_eval)
+    p.add_argument("--run", required=True, help="run folder with a checkpoint")
+    p.add_argument("--tasks", type=int, default=EVAL_TASKS, help="number of unseen tasks (default %(default)s)")
+    p.add_argument("--iterations", type=int, help="master iterations per task (default: the run's W)")
+    p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the unseen tasks (default %(default)s)")
+    p.add_argument("--random-choice-prob", type=float, default=0.0,
+                   help="random replacement of master choices during evaluation (default %(default)s)")
+    p.add_argument("--task", help="evaluate on another task distribution with the same spaces (transfer, e.g. "
+                   "ant_obstacle for a run on ant_twowalk); default: the run's task")
+    p.add_argument("--out", help="folder for eval.csv/eval.png (default: the run folder)")
+
+
+def add_render_arguments(p: argparse.ArgumentParser) -> None:
+    from mlsh_core import render
+
+    p.set_defaults(func=cmd_render)
+    p.add_argument("--run", required=True, help="run folder with a checkpoint")
+    p.add_argument("--task", help="task distribution to play on (default: the run's); another one needs --sub, "
+                   "and its spaces must be the run's")
+    p.add_argument("--sub", type=int, help="force sub-policy k for the whole episode (default: the master chooses)")
+    p.add_argument("--group", type=int, default=0, help="whose master and task to play (default group %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode (and of the task, for another task)")
+    p.add_argument("--max-steps", type=int, help="stop the episode after this many steps (default: its length)")
+    p.add_argument("--fps", type=float, default=render.FPS, help="frames per second of the video (default %(default)s)")
+    p.add_argument("--episodes", type=int, default=render.PICTURE_EPISODES,
+                   help="forced episodes per sub-policy in a picture (default %(default)s)")
+    p.add_argument("--out", help=f"FILE{'|'.join(render.VIDEO_SUFFIXES)} (video) or "
+                   f"FILE{'|'.join(render.PICTURE_SUFFIXES)} (picture); default RUN/render.gif")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mlsh", description="Meta Learning Shared Hierarchies. 'mlsh --task X ...' "
+                                "is 'mlsh train --task X ...'.")
+    p.add_argument("--version", action="version", version=f"mlsh {__version__}")
+    commands = p.add_subparsers(title="commands", metavar="COMMAND")
+    add_train_arguments(commands.add_parser(
+        "train", argument_default=argparse.SUPPRESS, help="meta-train a hierarchy (the default command)",
+        description="Meta-train K sub-policies shared across tasks, with a fresh master per task."))
+    lister = commands.add_parser("list", help="learners and tasks found through entry points",
+                                 description="Learners and tasks found through entry points.")
+    lister.add_argument("--options", metavar="LEARNER", help="each option of LEARNER, its default and its meaning")
+    lister.set_defaults(func=cmd_list)
+    add_eval_arguments(commands.add_parser(
+        "eval", help="fresh masters on unseen tasks, sub-policies frozen",
+        description="Fresh masters on unseen tasks, sub-policies frozen."))
+    add_render_arguments(commands.add_parser(
+        "render", help="a video of an episode, or pictures of the sub-policies",
+        description="A video of an episode of a trained run (the master choosing, or one sub-policy forced), "
+                    "or, for a 2D task with a picture file (.png), each sub-policy's movement as arrows."))
     return p
 
 
-def cmd_train(argv: Sequence[str]) -> int:
-    from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
+COMMANDS = ("train", "list", "eval", "render")
 
-    args = train_parser().parse_args(argv)
-    if args.resume:
-        overrides = {} if args.total_steps is None else {"total_steps": args.total_steps}
-        trainer = MetaTrainer.from_checkpoint(args.resume, **overrides)
-        out = Path(args.resume)
-        print(f"resuming {out} at iteration {trainer.iteration}, {trainer.env_steps} env steps", file=sys.stderr)
-    else:
-        if not args.task:
-            raise ValueError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
-        cfg = RunConfig(task=args.task, master=args.master, sub=args.sub, num_subs=args.num_subs,
-                        macro_duration=args.macro_duration, warmup=args.warmup, joint=args.joint,
-                        rollout_steps=args.rollout_steps, groups=args.groups, envs_per_group=args.envs_per_group,
-                        total_steps=args.total_steps, seed=args.seed, random_choice_prob=args.random_choice_prob,
-                        switch_mode=args.switch_mode, stagger=not args.no_stagger, task_sampling=args.task_sampling,
-                        checkpoint_every=args.checkpoint_every,
-                        master_opts=_key_values(args.master_opt, "--master-opt"),
-                        sub_opts=_key_values(args.sub_opt, "--sub-opt"),
-                        task_opts=_key_values(args.task_opt, "--task-opt"))
-        out = Path(args.out or f"runs/{args.task}-seed{args.seed}")
-        trainer = MetaTrainer(cfg, out)
+
+# ---------------------------------------------------------------------------------------------- train
+
+def run_config(args: argparse.Namespace) -> RunConfig:
+    """The RunConfig of a new run: RunConfig's defaults, overridden by the flags given."""
+    given = vars(args)
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    values = {name: value for name, value in given.items() if name in fields}
+    for flag, name in OPTION_FIELDS.items():
+        if flag in given:
+            values[name] = key_values(given[flag], "--" + flag.replace("_", "-"))
+    if "task" not in values:
+        raise UsageError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
+    return RunConfig(**values)
+
+
+def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """A resumed run keeps its settings; only how long it trains may change."""
+    given = vars(args)
+    fields = {f.name for f in dataclasses.fields(RunConfig)} | set(OPTION_FIELDS)
+    fixed = sorted(name for name in given if name in fields and name != "total_steps")
+    if fixed:
+        raise UsageError(f"--resume continues a run with its own settings; only --total-steps may change, got "
+                         + ", ".join("--" + name.replace("_", "-") for name in fixed))
+    return {"total_steps": given["total_steps"]} if "total_steps" in given else {}
+
+
+def build_trainer(args: argparse.Namespace):
+    """The trainer and its run folder, from a checkpoint (--resume) or the flags; raises UsageError."""
+    from mlsh_core.trainer import MetaTrainer
+
+    with usage_errors():
+        if "resume" in args:
+            trainer = MetaTrainer.from_checkpoint(args.resume, **_resume_overrides(args))
+            print(f"resuming {args.resume} at iteration {trainer.iteration}, {trainer.env_steps} env steps",
+                  file=sys.stderr)
+            return trainer, Path(args.resume)
+        cfg = run_config(args)
+        out = Path(getattr(args, "out", None) or f"runs/{cfg.task}-seed{cfg.seed}")
+        return MetaTrainer(cfg, out), out
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from mlsh_core.trainer import TrainingError
+
+    eval_argv = _eval_after_training(args)
+    trainer, out = build_trainer(args)
     c = trainer.cfg
     print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
           f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} -> {out}",
@@ -102,33 +233,43 @@ def cmd_train(argv: Sequence[str]) -> int:
     png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
-    if args.eval_tasks:
-        extra = [] if args.eval_iterations is None else ["--iterations", str(args.eval_iterations)]
-        return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks), *extra])
-    return 0
+    if eval_argv is None:
+        return 0
+    return main(["eval", "--run", str(out), *eval_argv])
 
 
-def cmd_eval(argv: Sequence[str]) -> int:
-    import dataclasses
+def _eval_after_training(args: argparse.Namespace) -> list[str] | None:
+    """The eval arguments --eval-tasks/--eval-iterations ask for (checked now, before training)."""
+    tasks, iterations = getattr(args, "eval_tasks", None), getattr(args, "eval_iterations", None)
+    if iterations is not None and iterations < 1:
+        raise UsageError(f"--eval-iterations must be >= 1, got {iterations}")
+    if not tasks:
+        if tasks is not None and tasks < 0:
+            raise UsageError(f"--eval-tasks must be >= 0, got {tasks}")
+        return None
+    return ["--tasks", str(tasks), *([] if iterations is None else ["--iterations", str(iterations)])]
 
+
+# ---------------------------------------------------------------------------------------------- eval
+
+def cmd_eval(args: argparse.Namespace) -> int:
     from mlsh_core.evaluation import evaluate, format_eval, write_eval
     from mlsh_core.trainer import MetaTrainer, build_tasks
 
-    p = argparse.ArgumentParser(prog="mlsh eval", description="Fresh masters on unseen tasks, sub-policies frozen.")
-    p.add_argument("--run", required=True, help="run folder with a checkpoint")
-    p.add_argument("--tasks", type=int, default=20, help="number of unseen tasks (default 20)")
-    p.add_argument("--iterations", type=int, help="master iterations per task (default: the run's W)")
-    p.add_argument("--seed", type=int, default=12345, help="seed of the unseen tasks (default 12345)")
-    p.add_argument("--random-choice-prob", type=float, default=0.0,
-                   help="random replacement of master choices during evaluation (default 0)")
-    p.add_argument("--task", help="evaluate on another task distribution with the same spaces (transfer, e.g. "
-                   "ant_obstacle for a run on ant_twowalk); default: the run's task")
-    p.add_argument("--out", help="folder for eval.csv/eval.png (default: the run folder)")
-    args = p.parse_args(argv)
-    trainer = MetaTrainer.from_checkpoint(args.run)
+    if args.tasks < 1 or (args.iterations is not None and args.iterations < 1):
+        raise UsageError(f"--tasks and --iterations must be >= 1, got {args.tasks} and {args.iterations}")
+    if not 0.0 <= args.random_choice_prob <= 1.0:
+        raise UsageError(f"--random-choice-prob must be in [0, 1], got {args.random_choice_prob}")
+    with usage_errors():
+        trainer = MetaTrainer.from_checkpoint(args.run)
     transfer = args.task is not None and args.task != trainer.cfg.task
     try:
-        tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task)) if transfer else None  # same env options
+        with usage_errors():
+            tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task)) if transfer else None
+            if transfer:
+                from mlsh_core.evaluation import check_transfer
+
+                check_transfer(trainer, tasks)
         result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
@@ -138,114 +279,185 @@ def cmd_eval(argv: Sequence[str]) -> int:
     return 0
 
 
-def cmd_render(argv: Sequence[str]) -> int:
-    import dataclasses
+# ---------------------------------------------------------------------------------------------- render
 
-    import numpy as np
-
+def _render_target(args: argparse.Namespace) -> tuple[Path, bool]:
+    """The output file and whether it is a picture (else a video)."""
     from mlsh_core import render
-    from mlsh_core.trainer import MetaTrainer, build_tasks
 
-    p = argparse.ArgumentParser(prog="mlsh render", description="A video of an episode of a trained run (the "
-                                "master choosing, or one sub-policy forced), or, for a 2D task with a picture "
-                                "file (.png), each sub-policy's movement drawn as arrows on the world.")
-    p.add_argument("--run", required=True, help="run folder with a checkpoint")
-    p.add_argument("--task", help="task distribution to play on (default: the run's); another one needs --sub, "
-                   "and its spaces must be the run's")
-    p.add_argument("--sub", type=int, help="force sub-policy k for the whole episode (default: the master chooses)")
-    p.add_argument("--group", type=int, default=0, help="whose master and task to play (default group 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episode (and of the task, for another task)")
-    p.add_argument("--max-steps", type=int, help="stop the episode after this many steps (default: its length)")
-    p.add_argument("--fps", type=float, default=20.0, help="frames per second of the video (default 20)")
-    p.add_argument("--episodes", type=int, default=8, help="forced episodes per sub-policy in a picture (default 8)")
-    p.add_argument("--out", help="FILE.gif or FILE.mp4 (video), or FILE.png (picture); default RUN/render.gif")
-    args = p.parse_args(argv)
     out = Path(args.out or Path(args.run) / ("render.gif" if args.sub is None else f"render-sub{args.sub}.gif"))
     picture = out.suffix.lower() in render.PICTURE_SUFFIXES
     if not picture and out.suffix.lower() not in render.VIDEO_SUFFIXES:
-        raise ValueError(f"--out must end in one of {', '.join(render.VIDEO_SUFFIXES + render.PICTURE_SUFFIXES)}, "
+        raise UsageError(f"--out must end in one of {', '.join(render.VIDEO_SUFFIXES + render.PICTURE_SUFFIXES)}, "
                          f"got {out.name!r}")
-    if args.max_steps is not None and args.max_steps < 1:
-        raise ValueError(f"--max-steps must be >= 1, got {args.max_steps}")
-    trainer = MetaTrainer.from_checkpoint(args.run)
-    try:
-        cfg = trainer.cfg
-        if not 0 <= args.group < cfg.groups:
-            raise ValueError(f"--group must be in 0..{cfg.groups - 1}, got {args.group}")
-        if args.sub is not None and not 0 <= args.sub < cfg.num_subs:
-            raise ValueError(f"--sub must be a sub-policy index in 0..{cfg.num_subs - 1}, got {args.sub}")
-        group = trainer.groups[args.group]
-        tasks, task = trainer.tasks, group.task
-        if args.task is not None and args.task != cfg.task:
-            from mlsh_core.evaluation import check_transfer
+    for flag, value in (("--max-steps", args.max_steps), ("--episodes", args.episodes)):
+        if value is not None and value < 1:
+            raise UsageError(f"{flag} must be >= 1, got {value}")
+    if args.fps <= 0:
+        raise UsageError(f"--fps must be > 0, got {args.fps}")
+    return out, picture
 
+
+def _render_scene(args: argparse.Namespace, trainer, picture: bool):
+    """The task distribution, task and group to play, checked against the run."""
+    import numpy as np
+
+    from mlsh_core.trainer import build_tasks
+
+    cfg = trainer.cfg
+    if not 0 <= args.group < cfg.groups:
+        raise UsageError(f"--group must be in 0..{cfg.groups - 1}, got {args.group}")
+    if args.sub is not None and not 0 <= args.sub < cfg.num_subs:
+        raise UsageError(f"--sub must be a sub-policy index in 0..{cfg.num_subs - 1}, got {args.sub}")
+    group = trainer.groups[args.group]
+    tasks, task = trainer.tasks, group.task
+    if args.task is not None and args.task != cfg.task:
+        from mlsh_core.evaluation import check_transfer
+
+        with usage_errors():
             tasks = build_tasks(dataclasses.replace(cfg, task=args.task))  # the run's env options too
             check_transfer(trainer, tasks)
-            if args.sub is None and not picture:
-                raise ValueError(f"the run has no master for {args.task!r}: force a sub-policy with --sub k, or "
-                                 f"train masters there with 'mlsh eval --run {args.run} --task {args.task}'")
-            task = tasks.sample(np.random.default_rng(args.seed))
+        if args.sub is None and not picture:
+            raise UsageError(f"the run has no master for {args.task!r}: force a sub-policy with --sub k, or "
+                             f"train masters there with 'mlsh eval --run {args.run} --task {args.task}'")
+        task = tasks.sample(np.random.default_rng(args.seed))
+    if not picture and args.sub is None and group.master is None:
+        raise UsageError(f"group {args.group} of the run has no master yet; force a sub-policy with --sub k")
+    return tasks, task, group
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from mlsh_core import render
+    from mlsh_core.trainer import MetaTrainer
+
+    out, picture = _render_target(args)
+    with usage_errors():
+        trainer = MetaTrainer.from_checkpoint(args.run)
+    try:
+        tasks, task, group = _render_scene(args, trainer, picture)
         if picture:
-            path = render.movement_picture(tasks, trainer.subs, out, episodes=args.episodes, seed=args.seed,
-                                           max_steps=args.max_steps, task=task)
+            with usage_errors():  # a task without a 2D picture, or no matplotlib
+                path = render.movement_picture(tasks, trainer.subs, out, episodes=args.episodes, seed=args.seed,
+                                               max_steps=args.max_steps, task=task)
             print(f"wrote {path}")
             return 0
-        if args.sub is None and group.master is None:
-            raise ValueError(f"group {args.group} of the run has no master yet; force a sub-policy with --sub k")
         env = tasks.make_env(render_mode="rgb_array")
         try:
-            ep = render.episode(env, trainer.subs, cfg.macro_duration, task, master=group.master,
+            ep = render.episode(env, trainer.subs, trainer.cfg.macro_duration, task, master=group.master,
                                 master_env_id=int(group.env_ids[0]), sub=args.sub, seed=args.seed,
                                 max_steps=args.max_steps)
         finally:
             env.close()
     finally:
         trainer.close()
-    path = render.write_video(ep.frames, out, args.fps)
-    used = ", ".join(f"{k}: {int((ep.subs == k).sum())}" for k in range(cfg.num_subs))
+    with usage_errors():  # no imageio, or no ffmpeg for an .mp4
+        path = render.write_video(ep.frames, out, args.fps)
+    used = ", ".join(f"{k}: {int((ep.subs == k).sum())}" for k in range(trainer.cfg.num_subs))
     print(f"{tasks.name} task {tasks.describe(task)}: {len(ep.subs)} steps, return {ep.ret:.2f}; steps per "
           f"sub-policy {{{used}}}; wrote {path}")
     return 0
 
 
-def cmd_list(argv: Sequence[str]) -> int:
+# ---------------------------------------------------------------------------------------------- list
+
+def format_table(rows: Sequence[Sequence[str]], indent: int = 2) -> list[str]:
+    """Rows as aligned columns; a row with fewer cells (a status instead of details) fills the rest."""
+    width = max(len(r) for r in rows)
+    sizes = [max((len(r[i]) for r in rows if len(r) > i + 1), default=0) for i in range(width)]
+    return [" " * indent + "  ".join(cell.ljust(sizes[i]) if i < len(r) - 1 else cell
+                                     for i, cell in enumerate(r)).rstrip() for r in rows]
+
+
+def _learner_rows(rows: list[tuple[str, str, str]]) -> list[list[str]]:
+    from mlsh_core import registry
+
+    out = [["name", "provided by", "roles", "action spaces", "description"]]
+    for name, target, status in rows:
+        if status != "ok":
+            out.append([name, target, status])
+            continue
+        spec = registry.load_learner(name).spec
+        out.append([name, target, ",".join(spec.roles), ",".join(s.__name__ for s in spec.action_spaces),
+                    spec.description])
+    return out
+
+
+def _task_rows(rows: list[tuple[str, str, str]]) -> list[list[str]]:
+    from mlsh_core import registry
+
+    out = [["name", "provided by", "K", "N", "W", "U", "episode"]]
+    for name, target, status in rows:
+        if status != "ok":
+            out.append([name, target, status])
+            continue
+        d = registry.load_task(name).defaults
+        out.append([name, target, *(str(v) for v in (d.num_subs, d.macro_duration, d.warmup, d.joint,
+                                                       d.episode_length))])
+    return out
+
+
+def _format_value(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def format_options(name: str) -> list[str]:
+    """Each option of a learner: its default per role, and its meaning (``LearnerSpec.option_help``)."""
+    from mlsh_core import registry
+
+    cls = registry.load_learner(name)
+    roles = cls.spec.roles
+    defaults = {role: cls.default_config(role) for role in roles}
+    names = list(dict.fromkeys(k for role in roles for k in defaults[role]))
+    if not names:
+        return [f"{name} has no options"]
+    header = ["option", *(f"{role} default" for role in roles)]
+    cells = [[k, *(_format_value(defaults[r][k]) if k in defaults[r] else "-" for r in roles)] for k in names]
+    table = format_table([header, *cells], indent=2)
+    lead = max(len(line) for line in table) + 2
+    width = max(shutil.get_terminal_size((100, 24)).columns, lead + 30)
+    lines = [f"{name} options (--master-opt KEY=VALUE, --sub-opt KEY=VALUE; values are JSON):"]
+    help_ = cls.spec.option_help
+    for line, k in zip(table, ["", *names]):
+        meaning = "meaning" if not k else help_.get(k, "(not described by the learner)")
+        wrapped = textwrap.wrap(meaning, width - lead) or [""]
+        lines.append(line.ljust(lead) + wrapped[0])
+        lines.extend(" " * lead + more for more in wrapped[1:])
+    return lines
+
+
+def cmd_list(args: argparse.Namespace) -> int:
     import warnings
 
     from mlsh_core import registry
 
-    argparse.ArgumentParser(prog="mlsh list", description="Learners and tasks found through entry points.").parse_args(argv)
+    if args.options:
+        with usage_errors():
+            lines = format_options(args.options)
+        print("\n".join(lines))
+        return 0
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         learners, tasks = registry.describe("mlsh.learners"), registry.describe("mlsh.tasks")
     print("learners:")
-    for name, target, status in learners:
-        spec = getattr(registry.load_learner(name), "spec", None) if status == "ok" else None
-        roles = f"roles={','.join(spec.roles)} actions={','.join(s.__name__ for s in spec.action_spaces)}" if spec else status
-        print(f"  {name:<12} {target:<36} {roles}")
+    print("\n".join(format_table(_learner_rows(learners))))
     print("tasks:")
-    for name, target, status in tasks:
-        extra = status
-        if status == "ok":
-            d = registry.load_task(name).defaults
-            extra = f"K={d.num_subs} N={d.macro_duration} W={d.warmup} U={d.joint} episode={d.episode_length}"
-        print(f"  {name:<16} {target:<40} {extra}")
+    print("\n".join(format_table(_task_rows(tasks))))
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)
     return 0
 
 
-COMMANDS = {"list": cmd_list, "eval": cmd_eval, "render": cmd_render}
-
+# ---------------------------------------------------------------------------------------------- main
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command in ``argv`` (default: the process's arguments) and return its exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    from mlsh_core.checkpoint import CheckpointError
-    from mlsh_core.registry import UnknownNameError
-
-    command = COMMANDS.get(argv[0]) if argv else None
+    if not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version")):
+        argv = ["train", *argv]  # training is the default command
+    args = build_parser().parse_args(argv)  # an argparse usage error exits with status 2 itself
     try:
-        return command(argv[1:]) if command else cmd_train(argv)
-    except (UnknownNameError, CheckpointError, ValueError, FileNotFoundError) as exc:
+        return args.func(args)
+    except UsageError as exc:
         print(f"mlsh: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
 

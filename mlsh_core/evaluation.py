@@ -17,6 +17,9 @@ from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import TaskDistribution, check_same_spaces
 from mlsh_core.trainer import MetaTrainer
 
+EVAL_TASKS = 20  # unseen tasks in an evaluation
+EVAL_SEED = 12345  # seed of the unseen tasks (not a training seed)
+
 
 @dataclass
 class EvalResult:
@@ -42,7 +45,7 @@ class EvalResult:
         return out
 
 
-def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None = None, seed: int = 12345,
+def evaluate(trainer: MetaTrainer, num_tasks: int = EVAL_TASKS, iterations: int | None = None, seed: int = EVAL_SEED,
              random_choice_prob: float = 0.0, tasks: TaskDistribution | None = None) -> EvalResult:
     """Train a fresh master on each of ``num_tasks`` tasks drawn with ``seed`` (not the training seed).
 

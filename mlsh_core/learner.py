@@ -31,6 +31,7 @@ class LearnerSpec:
     roles: tuple[str, ...]
     action_spaces: tuple[type[gym.Space], ...]  # e.g. (gym.spaces.Discrete, gym.spaces.Box)
     description: str = ""
+    option_help: Mapping[str, str] = field(default_factory=dict)  # option -> its meaning (mlsh list --options)
 
 
 @dataclass(frozen=True)
@@ -61,7 +62,10 @@ class Learner(abc.ABC):
         if unknown:
             raise ValueError(f"unknown option(s) {sorted(unknown)} for learner {self.spec.name!r} "
                              f"({context.role}); valid: {sorted(self.default_config(context.role))}")
-        self.config = {**self.default_config(context.role), **config}
+        defaults = self.default_config(context.role)
+        for key, value in config.items():
+            _check_option_type(self.spec.name, key, value, defaults[key])
+        self.config = {**defaults, **config}
         self.seed = seed
 
     @classmethod
@@ -99,6 +103,26 @@ class Learner(abc.ABC):
     @abc.abstractmethod
     def load_state(self, state: Mapping[str, Any]) -> None:
         """Restore what ``state()`` returned."""
+
+
+def _check_option_type(learner: str, key: str, value: Any, default: Any) -> None:
+    """A value of the wrong kind for its default (a string for a number, a number for a flag) is refused here,
+    not in the middle of training. Only where the default says it plainly: a string default may accept more."""
+    if isinstance(default, bool):
+        ok, kind = isinstance(value, bool), "true or false"
+    elif isinstance(default, (int, float)):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        kind = "a number"
+        if isinstance(default, int) and not isinstance(value, int):
+            ok = ok and float(value).is_integer()
+            kind = "an integer"
+    elif isinstance(default, (tuple, list)):
+        ok, kind = isinstance(value, (tuple, list)), "a list"
+    else:
+        return
+    if not ok:
+        raise ValueError(f"option {key} of learner {learner!r} must be {kind} like its default "
+                         f"{default!r}, got {value!r}")
 
 
 def check_learner_fits(learner_cls: type[Learner], role: str, action_space: gym.Space) -> None:

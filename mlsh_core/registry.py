@@ -12,6 +12,8 @@ import warnings
 from importlib.metadata import entry_points
 from typing import Any
 
+from mlsh_core.extras import extra_for, install_hint
+
 BUILTIN = {
     "mlsh.learners": {
         "ppo-torch": "mlsh_learners.ppo_torch:PPOTorch",
@@ -32,6 +34,9 @@ BUILTIN = {
     },
 }
 
+BUILTIN_ORIGIN = "mlsh (built-in)"
+
+
 class UnknownNameError(LookupError):
     pass
 
@@ -40,7 +45,7 @@ class UnknownNameError(LookupError):
 def available(group: str) -> dict[str, str]:
     """Name -> "module:object" for a group: built-ins, then entry points (first distribution wins)."""
     found = dict(BUILTIN.get(group, {}))
-    origin = {name: "mlsh (built-in)" for name in found}
+    origin = {name: BUILTIN_ORIGIN for name in found}
     for ep in entry_points(group=group):
         dist = getattr(ep.dist, "name", "an unknown distribution")
         if ep.name in found:
@@ -72,8 +77,9 @@ def load(group: str, name: str) -> Any:
     try:
         obj = importlib.import_module(module)
     except ImportError as exc:
-        raise UnknownNameError(f"{kind} {name!r} ({names[name]}) cannot be imported: {exc}; "
-                               f"is its extra installed (pip install 'mlsh[all]')?") from exc
+        extra = extra_for(exc)
+        hint = f"install its extra: {install_hint(extra)}" if extra else "is its package installed?"
+        raise UnknownNameError(f"{kind} {name!r} ({names[name]}) cannot be imported: {exc}; {hint}") from exc
     for part in attr.split("."):
         obj = getattr(obj, part)
     return obj
@@ -88,12 +94,21 @@ def load_task(name: str) -> type:
 
 
 def describe(group: str) -> list[tuple[str, str, str]]:
-    """(name, target, status) rows for ``mlsh list``; a plugin that fails to import is reported, not raised."""
+    """(name, target, status) rows for ``mlsh list``: "ok", "not installed (pip install 'mlsh[X]')" for a
+    built-in whose extra is missing, or "failed: ..." with a warning for a plugin that fails to import."""
     rows = []
     for name, target in sorted(available(group).items()):
         try:
             load(group, name)
             status = "ok"
+        except UnknownNameError as exc:
+            extra = extra_for(exc)
+            if extra is None or origin(group, name) != BUILTIN_ORIGIN:
+                warnings.warn(f"{group} {name!r} ({target}, from {origin(group, name)}) failed to load: {exc}",
+                              stacklevel=2)
+                status = f"failed: {exc}"
+            else:
+                status = f"not installed ({install_hint(extra)})"
         except Exception as exc:  # noqa: BLE001 - a broken plugin must not break the listing
             warnings.warn(f"{group} {name!r} ({target}, from {origin(group, name)}) failed to load: {exc}",
                           stacklevel=2)

@@ -26,6 +26,8 @@ SUB_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 
 VIDEO_SUFFIXES = (".gif", ".mp4")
 PICTURE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pdf", ".svg")
 _STRIP = 6  # pixels of the sub-policy colour strip on each frame
+FPS = 20.0  # frames per second of a video
+PICTURE_EPISODES = 8  # forced episodes per sub-policy in a movement picture
 
 
 @dataclass
@@ -91,7 +93,7 @@ def _with_strip(frame: np.ndarray, k: int) -> np.ndarray:
     return frame
 
 
-def write_video(frames: list[np.ndarray], path: str | Path, fps: float = 20.0) -> Path:
+def write_video(frames: list[np.ndarray], path: str | Path, fps: float = FPS) -> Path:
     """Write frames as a GIF or an MP4 (by the suffix); MP4 needs imageio-ffmpeg."""
     path = Path(path)
     suffix = path.suffix.lower()
@@ -145,7 +147,7 @@ def movement_field(tracks: list[np.ndarray], shape: tuple[int, int], bins: int) 
     return rows, cols, mean[..., 0], mean[..., 1], counts
 
 
-def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, episodes: int = 8, seed: int = 0,
+def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, episodes: int = PICTURE_EPISODES, seed: int = 0,
                      max_steps: int | None = None, bins: int = 13, task: Task = None) -> Path:
     """One panel per sub-policy: arrows of its mean movement over ``episodes`` forced episodes on the world.
 

@@ -120,6 +120,7 @@ class MetaTrainer:
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0
+        self.make_master(0, 0)  # masters are built per task, later: a bad master option fails here, before training
 
     # -- learners ---------------------------------------------------------------------------------
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:

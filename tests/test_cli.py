@@ -83,3 +83,90 @@ def test_bad_checkpoints_exit_2(tmp_path):
     (tmp_path / "checkpoint.mlsh").write_bytes(b"garbage")
     res = mlsh("eval", "--run", str(tmp_path))
     assert res.returncode == 2 and "corrupt" in res.stderr
+
+
+# ---------------------------------------------------------------------------------------------- in-process checks
+
+def test_version_and_subcommand_help(capsys):
+    from mlsh_core import __version__
+    from mlsh_core.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"mlsh {__version__}"
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    assert "--macro-duration N" in capsys.readouterr().out
+
+
+def test_defaults_and_choices_come_from_run_config():
+    from mlsh_core.cli import build_parser, run_config
+    from mlsh_core.trainer import RunConfig
+
+    args = build_parser().parse_args(["train", "--task", "four_rooms"])
+    assert run_config(args) == RunConfig(task="four_rooms")
+    args = build_parser().parse_args(["train", "--task", "key_door", "--no-stagger", "--sub-opt", "lr=0.1",
+                                      "--groups", "3", "--switch-mode", "across"])
+    assert run_config(args) == RunConfig(task="key_door", stagger=False, sub_opts={"lr": 0.1}, groups=3,
+                                         switch_mode="across")
+    with pytest.raises(SystemExit):  # a choice outside views.SWITCH_MODES is argparse's usage error
+        build_parser().parse_args(["train", "--switch-mode", "sideways"])
+
+
+def test_an_error_during_training_keeps_its_traceback(monkeypatch, tmp_path):
+    """Only bad input is a usage error: a ValueError raised inside training is not turned into exit 2."""
+    from mlsh_core import cli
+    from mlsh_core.trainer import MetaTrainer
+
+    def broken_step(self):
+        raise ValueError("a bug inside the loop")
+
+    monkeypatch.setattr(MetaTrainer, "step", broken_step)
+    with pytest.raises(ValueError, match="a bug inside the loop"):
+        cli.main(["--task", "moving_bandits", *TINY, "--total-steps", "400", "--out", str(tmp_path / "run")])
+
+
+def test_resume_refuses_settings_other_than_total_steps(tmp_path, capsys):
+    from mlsh_core.cli import main
+
+    assert main(["--resume", str(tmp_path), "--seed", "3"]) == 2
+    assert "only --total-steps may change, got --seed" in capsys.readouterr().err
+
+
+def test_list_columns_are_aligned_and_options_are_described(capsys):
+    from mlsh_core.cli import main
+
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    header = lines[lines.index("learners:") + 1]
+    column = header.index("provided by")
+    rows = lines[lines.index("learners:") + 2:lines.index("tasks:")]
+    assert rows and all(r[column - 2:column] == "  " and r[column] != " " for r in rows)
+    assert main(["list", "--options", "ppo-torch"]) == 0
+    out = capsys.readouterr().out
+    lr = next(line for line in out.splitlines() if line.split()[:1] == ["lr"])
+    assert lr.split()[1:3] == ["0.01", "0.0003"] and "learning rate" in lr
+    assert main(["list", "--options", "nope"]) == 2
+
+
+def test_a_builtin_without_its_extra_is_listed_as_not_installed():
+    code = ("import sys; sys.modules['jax'] = None\n"
+            "from mlsh_core.cli import main; main(['list'])")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    line = next(line for line in res.stdout.splitlines() if line.strip().startswith("ppo-jax"))
+    assert "not installed (pip install 'mlsh[jax]')" in line
+    assert "ppo-jax" not in res.stderr  # a missing extra is not a warning
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--master-opt", "clip_coef=x"], "option clip_coef of learner 'ppo-torch' must be a number"),
+    (["--sub-opt", "normalize_obs=3"], "must be true or false"),
+    (["--eval-iterations", "0"], "--eval-iterations must be >= 1"),
+])
+def test_bad_option_values_are_refused_before_training(args, message, capsys, tmp_path):
+    from mlsh_core.cli import main
+
+    assert main(["--task", "moving_bandits", *TINY, "--out", str(tmp_path / "run"), *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "run" / "metrics.csv").exists()

@@ -45,7 +45,7 @@ def test_the_installed_plugin_is_listed_and_trains_by_name(site, tmp_path):
     res = mlsh(site, "list", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     line = next(l for l in res.stdout.splitlines() if l.strip().startswith("reinforce"))
-    assert "mlsh_reinforce_example:Reinforce" in line and "roles=master,sub" in line
+    assert "mlsh_reinforce_example:Reinforce" in line and "master,sub" in line.split()
     out = tmp_path / "run"
     res = mlsh(site, "--task", "four_rooms", "--master", "reinforce", "--sub", "reinforce", "--groups", "2",
                "--envs-per-group", "4", "--rollout-steps", "200", "--warmup", "1", "--joint", "1", "--no-stagger",

@@ -128,6 +128,7 @@ class MetaTrainer:
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0
+        self.make_master(0, 0)  # masters are built per task, later: a bad master option fails here, before training
 
     def _remote_vec(self, group: int, num_envs: int) -> gym.vector.VectorEnv:
         assert self.env_workers is not None

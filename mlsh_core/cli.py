@@ -85,7 +85,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                                ("envs_per_group", "E", "envs in each group's vector env"),
                                ("total_steps", None, "stop after this many env steps in all"),
                                ("seed", None, "seed of the whole run"),
-                               ("checkpoint_every", None, "iterations between checkpoints")):
+                               ("checkpoint_every", None, "iterations between checkpoints"),
+                               ("env_workers", None, "processes stepping the groups' envs in parallel, e.g. 2 on "
+                                                     "2 cores for the 3D tasks; same results (0: in this process)")):
         label = f"{letter}, {what}" if letter else what
         run.add_argument("--" + name.replace("_", "-"), type=int, dest=name, metavar=letter or "INT",
                          help=f"{label} (default {_default(name)})")
@@ -187,14 +189,15 @@ def run_config(args: argparse.Namespace) -> RunConfig:
 
 
 def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """A resumed run keeps its settings; only how long it trains may change."""
+    """A resumed run keeps its settings; only how long it trains and where its envs step may change."""
     given = vars(args)
     fields = {f.name for f in dataclasses.fields(RunConfig)} | set(OPTION_FIELDS)
-    fixed = sorted(name for name in given if name in fields and name != "total_steps")
+    free = ("total_steps", "env_workers")
+    fixed = sorted(name for name in given if name in fields and name not in free)
     if fixed:
-        raise UsageError(f"--resume continues a run with its own settings; only --total-steps may change, got "
-                         + ", ".join("--" + name.replace("_", "-") for name in fixed))
-    return {"total_steps": given["total_steps"]} if "total_steps" in given else {}
+        raise UsageError(f"--resume continues a run with its own settings; only --total-steps and --env-workers may "
+                         "change, got " + ", ".join("--" + name.replace("_", "-") for name in fixed))
+    return {name: given[name] for name in free if name in given}
 
 
 def build_trainer(args: argparse.Namespace):

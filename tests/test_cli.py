@@ -130,7 +130,7 @@ def test_resume_refuses_settings_other_than_total_steps(tmp_path, capsys):
     from mlsh_core.cli import main
 
     assert main(["--resume", str(tmp_path), "--seed", "3"]) == 2
-    assert "only --total-steps may change, got --seed" in capsys.readouterr().err
+    assert "only --total-steps and --env-workers may change, got --seed" in capsys.readouterr().err
 
 
 def test_list_columns_are_aligned_and_options_are_described(capsys):

@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from mlsh_core import render  # noqa: E402
-from mlsh_core.cli import _key_values  # noqa: E402
+from mlsh_tools import render  # noqa: E402
+from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 
 
@@ -37,7 +37,7 @@ def train(args: argparse.Namespace) -> tuple[float, int]:
         cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed,
                         total_steps=args.total_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
-                        task_opts=_key_values(args.task_opt, "--task-opt"))
+                        task_opts=key_values(args.task_opt, "--task-opt"))
         trainer = MetaTrainer(cfg, out)
     start = time.perf_counter()
     try:
@@ -98,11 +98,9 @@ def report(rows: dict, out: Path) -> dict:
 
 
 def _plot(rows: dict, path: Path) -> None:
-    from mlsh_core.plots import _pyplot
+    from mlsh_tools.plots import pyplot
 
-    plt = _pyplot()
-    if plt is None:
-        return
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.4))
     for ax, mode in zip(axes, ("forced", "master")):
         for k, d in rows[mode].items():

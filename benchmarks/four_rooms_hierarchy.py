@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from mlsh_core.baselines import FlatPolicy, RandomChoice
+from mlsh_learners.baseline_masters import RandomChoice
+from mlsh_tools.flat import FlatPolicy
 from mlsh_core.evaluation import evaluate
 from mlsh_core.trainer import MetaTrainer, RunConfig
 

@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from mlsh_core.baselines import FixedChoice, FlatPolicy
+from mlsh_learners.baseline_masters import FixedChoice
+from mlsh_tools.flat import FlatPolicy
 from mlsh_core.evaluation import evaluate
 from mlsh_core.learner import LearnerContext
 from mlsh_core.rollout import collect_rollout
@@ -117,11 +118,11 @@ def main() -> None:
     p.add_argument("--skip-baselines", action="store_true")
     p.add_argument("--json", help="also write the rows here")
     a = p.parse_args()
-    from mlsh_core.cli import _key_values
+    from mlsh_core.cli import key_values
 
     opts = dict(task="moving_bandits", master=a.master, sub=a.sub, total_steps=a.total_steps, warmup=a.warmup, groups=a.groups,
-                stagger=not a.no_stagger, random_choice_prob=a.random_choice_prob, master_opts=_key_values(a.master_opt, "--master-opt"),
-                sub_opts=_key_values(a.sub_opt, "--sub-opt"))
+                stagger=not a.no_stagger, random_choice_prob=a.random_choice_prob, master_opts=key_values(a.master_opt, "--master-opt"),
+                sub_opts=key_values(a.sub_opt, "--sub-opt"))
     with mp.get_context("spawn").Pool(a.jobs) as pool:
         rows = pool.map(run_seed, [(s, opts, not a.skip_baselines) for s in a.seeds])
         pool.close()  # let the workers exit on their own (terminate() at the end of `with` broke their pipes)

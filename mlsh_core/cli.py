@@ -129,7 +129,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_render_arguments(p: argparse.ArgumentParser) -> None:
-    from mlsh_core import render
+    from mlsh_tools import render
 
     p.set_defaults(func=cmd_render)
     p.add_argument("--run", required=True, help="run folder with a checkpoint")
@@ -228,14 +228,25 @@ def cmd_train(args: argparse.Namespace) -> int:
         return EXIT_TRAINING
     finally:
         trainer.close()
-    from mlsh_core.plots import plot_training
+    from mlsh_tools.plots import plot_training
 
-    png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
+    png = _optional_plot(plot_training, out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
     if eval_argv is None:
         return 0
     return main(["eval", "--run", str(out), *eval_argv])
+
+
+def _optional_plot(draw: Any, *args: Any) -> Path | None:
+    """A plot is a convenience: without matplotlib say so and go on (the CSV files hold the numbers)."""
+    from mlsh_core.extras import MissingExtraError
+
+    try:
+        return draw(*args)
+    except MissingExtraError as exc:
+        print(f"mlsh: note: {exc}", file=sys.stderr)
+        return None
 
 
 def _eval_after_training(args: argparse.Namespace) -> list[str] | None:
@@ -273,7 +284,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
-    files = write_eval(result, Path(args.out or args.run), prefix=f"eval-{args.task}" if transfer else "eval")
+    from mlsh_tools.plots import plot_eval
+
+    out, prefix = Path(args.out or args.run), f"eval-{args.task}" if transfer else "eval"
+    files = write_eval(result, out, prefix=prefix)
+    png = _optional_plot(plot_eval, result, out / f"{prefix}.png")
+    files += [png] if png else []
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -283,7 +299,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def _render_target(args: argparse.Namespace) -> tuple[Path, bool]:
     """The output file and whether it is a picture (else a video)."""
-    from mlsh_core import render
+    from mlsh_tools import render
 
     out = Path(args.out or Path(args.run) / ("render.gif" if args.sub is None else f"render-sub{args.sub}.gif"))
     picture = out.suffix.lower() in render.PICTURE_SUFFIXES
@@ -327,7 +343,7 @@ def _render_scene(args: argparse.Namespace, trainer, picture: bool):
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from mlsh_core import render
+    from mlsh_tools import render
     from mlsh_core.trainer import MetaTrainer
 
     out, picture = _render_target(args)

@@ -98,7 +98,8 @@ def check_transfer(trainer: MetaTrainer, tasks: TaskDistribution) -> None:
 
 
 def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path]:
-    """``eval.csv`` (one row per iteration: mean, std, min, max over tasks) and ``eval.png``."""
+    """``eval.csv`` (one row per iteration: mean, std, min, max over tasks) and ``eval.json`` (every curve and
+    the summary); ``mlsh_tools.plots.plot_eval`` draws ``eval.png``."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{prefix}.csv"
     with open(path, "w", newline="") as f:
@@ -110,11 +111,7 @@ def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path
                         "" if result.oracle is None else f"{result.oracle:.4f}"])
     (out / f"{prefix}.json").write_text(json.dumps({"task": result.task_name, "tasks": result.tasks,
                                                     "returns": result.returns.tolist(), **result.summary()}, indent=2))
-    written = [path, out / f"{prefix}.json"]
-    from mlsh_core.plots import plot_eval
-
-    png = plot_eval(result, out / f"{prefix}.png")
-    return written + ([png] if png else [])
+    return [path, out / f"{prefix}.json"]
 
 
 def format_eval(result: EvalResult) -> str:

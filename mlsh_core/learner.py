@@ -32,6 +32,7 @@ class LearnerSpec:
     action_spaces: tuple[type[gym.Space], ...]  # e.g. (gym.spaces.Discrete, gym.spaces.Box)
     description: str = ""
     option_help: Mapping[str, str] = field(default_factory=dict)  # option -> its meaning (mlsh list --options)
+    learns: bool = True  # False: a fixed rule (a baseline) with no parameters, whose update returns no losses
 
 
 @dataclass(frozen=True)

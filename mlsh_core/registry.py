@@ -20,6 +20,8 @@ BUILTIN = {
         "dqn": "mlsh_learners.dqn:DQN",
         "es": "mlsh_learners.es:ES",
         "ppo-jax": "mlsh_learners.ppo_jax:PPOJax",
+        "fixed-choice": "mlsh_learners.baseline_masters:FixedChoice",
+        "random-choice": "mlsh_learners.baseline_masters:RandomChoice",
     },
     "mlsh.tasks": {
         "moving_bandits": "mlsh_envs.moving_bandits:MovingBanditsTasks",

@@ -9,7 +9,7 @@ pytestmark = pytest.mark.torch
 def test_flat_policy_iteration_trains_on_every_step_and_reports_returns():
     from mlsh_envs.moving_bandits import MovingBanditsTasks
     from mlsh_learners.ppo_torch import PPOTorch
-    from mlsh_core.baselines import FlatPolicy
+    from mlsh_tools.flat import FlatPolicy
 
     flat = FlatPolicy(MovingBanditsTasks(), PPOTorch, envs=8, rollout_steps=400, seed=0, groups=2)
     before = {k: v.copy() for k, v in flat.policy.parameters().items()}

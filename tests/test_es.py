@@ -149,7 +149,7 @@ def test_es_trains_in_the_hierarchy_without_torch():
 import sys
 sys.modules['torch'] = None  # any torch import now fails
 from mlsh_core import registry
-registry.BUILTIN['mlsh.learners']['random-choice'] = 'mlsh_core.baselines:RandomChoice'
+registry.BUILTIN['mlsh.learners']['random-choice'] = 'mlsh_learners.baseline_masters:RandomChoice'
 from mlsh_core.trainer import MetaTrainer, RunConfig
 t = MetaTrainer(RunConfig(task='four_rooms', master='random-choice', sub='es', groups=2, envs_per_group=4,
                           rollout_steps=200, warmup=1, joint=2, total_steps=2400, stagger=False))

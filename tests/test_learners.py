@@ -56,14 +56,16 @@ def test_protocol_round_trips_and_determinism(name, role, tmp_path):
     np.testing.assert_array_equal(act_a, b.act(obs, ids, True)[0])  # same seed, same actions
 
     params = a.parameters()
-    assert params and all(isinstance(v, np.ndarray) for v in params.values())
+    assert all(isinstance(v, np.ndarray) for v in params.values())
+    assert bool(params) == cls.spec.learns  # a learner has parameters; a fixed rule (a baseline) has none
     c = _make(cls, role, seed=1)
     c.load_parameters(params)
     for key, value in c.parameters().items():
         np.testing.assert_array_equal(value, params[key])
 
     losses = a.update(_view(rng, 40, CASES[role]))
-    assert all(isinstance(v, float) for v in losses.values())
+    assert bool(losses) == cls.spec.learns, losses  # a learner reports what it did; a fixed rule reports nothing
+    assert all(isinstance(v, float) and np.isfinite(v) for v in losses.values()), losses
     checkpoint.save(tmp_path / "l.mlsh", {"learner": a.state()})  # the real checkpoint format
     d = _make(cls, role, seed=7)
     d.load_state(checkpoint.load(tmp_path / "l.mlsh")["learner"])

@@ -6,7 +6,7 @@ from importlib.metadata import distribution
 
 import pytest
 
-GENERIC = {"envs", "learners", "backends", "core", "tests", "examples", "benchmarks", "utils", "common"}
+GENERIC = {"envs", "learners", "backends", "tools", "core", "tests", "examples", "benchmarks", "utils", "common"}
 
 
 def _top_level_names() -> set[str]:
@@ -28,7 +28,7 @@ def _top_level_names() -> set[str]:
 
 def test_installed_import_names_are_the_projects_own():
     names = _top_level_names()
-    assert {"mlsh_core", "mlsh_envs", "mlsh_learners", "mlsh_backends"} <= names, names
+    assert {"mlsh_core", "mlsh_envs", "mlsh_learners", "mlsh_backends", "mlsh_tools"} <= names, names
     assert not names & GENERIC, f"generic top-level import names installed: {sorted(names & GENERIC)}"
     assert all(n.startswith("mlsh") for n in names), sorted(names)
 
@@ -43,7 +43,7 @@ def test_base_install_is_numpy_gymnasium_and_pymunk():
     assert torch and all(not str(r.specifier).startswith("==") for r in torch)  # a range, not a pin
 
 
-@pytest.mark.parametrize("name", ["mlsh_core", "mlsh_envs", "mlsh_learners", "mlsh_backends"])
+@pytest.mark.parametrize("name", ["mlsh_core", "mlsh_envs", "mlsh_learners", "mlsh_backends", "mlsh_tools"])
 def test_each_name_imports_from_this_project(name):
     module = __import__(name)
     assert module.__file__ is not None

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import CountEnv, CountTasks, make_learner
-from mlsh_core import render
+from mlsh_tools import render
 from mlsh_core.evaluation import evaluate
 from mlsh_core.tasks import TaskDefaults
 from mlsh_core.trainer import MetaTrainer, RunConfig
@@ -40,7 +40,7 @@ class _RenderCount(CountEnv):
 def test_episode_forced_and_master_driven():
     subs = [make_learner(action=0), make_learner(action=1)]
     env = _RenderCount(episode_length=7)
-    forced = render.episode(env, subs, 3, task=2, sub=1, seed=0, position="agent_pixel")
+    forced = render.episode(env, subs, 3, task=2, sub=1, seed=0, position="agent_pixel", max_steps=20)
     assert forced.subs.tolist() == [1] * 7 and forced.rewards.tolist() == [1 + t / 10 + 1 for t in range(7)]
     assert len(forced.frames) == 8 and [int(f[10, 0, 0]) for f in forced.frames] == list(range(8))
     assert all((f[:render._STRIP] == render.SUB_COLORS[1]).all() for f in forced.frames[1:])
@@ -54,6 +54,8 @@ def test_episode_forced_and_master_driven():
     assert [int(i[0]) for i in calls] == [5, 5] and played.frames == []
     with pytest.raises(ValueError, match="--sub must be a sub-policy index in 0..1"):
         render.episode(env, subs, 3, task=2, sub=2)
+    with pytest.raises(ValueError, match="no time limit"):
+        render.episode(env, subs, 3, task=2, sub=0)
 
 
 def test_movement_field_averages_steps_per_patch():
@@ -79,7 +81,7 @@ def test_write_video_gif_and_bad_suffix(tmp_path):
 def test_displacements_group_macro_steps_by_sub_policy():
     subs = [make_learner(action=0), make_learner(action=1)]
     env = _RenderCount(episode_length=7)
-    moved = render.displacements(env, subs, 3, task=0, episodes=2, position="agent_pixel")
+    moved = render.displacements(env, subs, 3, task=0, episodes=2, position="agent_pixel", max_steps=20)
     # forced: each sub 2 episodes of 7 steps -> macro steps of 3, 3, 1 steps; the agent moves +1 column a step
     assert {k: v.shape for k, v in moved.items()} == {0: (6, 2), 1: (6, 2)}
     assert sorted(moved[0][:, 1].tolist()) == [1, 1, 3, 3, 3, 3]

@@ -1,30 +1,25 @@
-"""PNG plots of a run; matplotlib is imported only here, and a missing matplotlib skips the plot."""
+"""PNG plots of a run (``training.png``, ``eval.png``). matplotlib (the ``plots`` extra) is imported only
+when a plot is drawn; without it, ``pyplot()`` raises MissingExtraError naming the extra."""
 from __future__ import annotations
 
 import csv
 import math
-import warnings
 from pathlib import Path
+from typing import Any
+
+from mlsh_core.extras import require
 
 
-def _pyplot():
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        return plt
-    except ImportError:
-        warnings.warn("matplotlib is not installed; no plot written (pip install matplotlib)", stacklevel=3)
-        return None
+def pyplot(purpose: str = "drawing a plot") -> Any:
+    """matplotlib.pyplot on the Agg backend (files only, no display)."""
+    matplotlib = require("matplotlib", purpose)
+    matplotlib.use("Agg")
+    return require("matplotlib.pyplot", purpose)
 
 
-def plot_training(metrics_csv: Path, out: Path, oracle: float | None = None) -> Path | None:
+def plot_training(metrics_csv: Path, out: Path, oracle: float | None = None) -> Path:
     """Mean episode return per iteration, by phase, against env steps."""
-    plt = _pyplot()
-    if plt is None:
-        return None
+    plt = pyplot(f"drawing {Path(out).name}")
     by_phase: dict[str, dict[int, list[float]]] = {}
     steps: dict[int, int] = {}
     with open(metrics_csv, newline="") as f:
@@ -49,10 +44,9 @@ def plot_training(metrics_csv: Path, out: Path, oracle: float | None = None) -> 
     return out
 
 
-def plot_eval(result, out: Path) -> Path | None:
-    plt = _pyplot()
-    if plt is None:
-        return None
+def plot_eval(result: Any, out: Path) -> Path:
+    """The fresh masters' mean return curve on the unseen tasks (an ``EvalResult``), ± one std."""
+    plt = pyplot(f"drawing {Path(out).name}")
     its = range(result.returns.shape[1])
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(its, result.mean, label="fresh master (φ frozen)")

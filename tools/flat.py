@@ -1,9 +1,8 @@
 """Flat baselines from the paper, built on the same rollout: a single policy acting every step.
 
-``FixedChoice`` is a master that always picks sub-policy 0, so a hierarchy of one sub-policy under it
-is an ordinary flat policy; its sub-policy view is then the policy's whole experience. The paper
-compares against a shared policy trained on the whole task distribution, and a single policy trained
-from scratch on each task.
+A ``fixed-choice`` master over one sub-policy makes a hierarchy an ordinary flat policy; its sub-policy
+view is then the policy's whole experience. The paper compares against a shared policy trained on the
+whole task distribution, and a single policy trained from scratch on each task.
 """
 from __future__ import annotations
 
@@ -12,65 +11,11 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
+from mlsh_core.learner import Learner, LearnerContext
 from mlsh_core.rollout import collect_rollout
 from mlsh_core.tasks import Task, TaskDistribution
 from mlsh_core.views import View, sub_policy_views
-
-
-class _NonLearningMaster(Learner):
-    """A master baseline that learns nothing: no parameters, no update, no state beyond what it adds."""
-
-    def update(self, view):
-        return {}
-
-    def parameters(self):
-        return {}
-
-    def load_parameters(self, params):
-        pass
-
-    def state(self):
-        return {}
-
-    def load_state(self, state):
-        pass
-
-
-class FixedChoice(_NonLearningMaster):
-    """A master that always chooses sub-policy ``choice`` and learns nothing (flat baselines, probes)."""
-
-    spec = LearnerSpec("fixed-choice", ("master",), (gym.spaces.Discrete,), "always the same sub-policy")
-
-    @classmethod
-    def default_config(cls, role: str) -> dict[str, Any]:
-        return {"choice": 0}
-
-    def act(self, obs, env_ids, training):
-        return np.full(obs.shape[0], self.config["choice"], dtype=np.int64), {}
-
-
-class RandomChoice(_NonLearningMaster):
-    """A master that picks a uniformly random sub-policy at every macro step and learns nothing.
-
-    The floor a learned master must beat: it scores the sub-policies without any task knowledge.
-    Its own RNG is seeded from ``seed``, so a run stays deterministic.
-    """
-
-    spec = LearnerSpec("random-choice", ("master",), (gym.spaces.Discrete,), "a uniformly random sub-policy")
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._rng = np.random.default_rng(self.seed)
-
-    def act(self, obs, env_ids, training):
-        return self._rng.integers(int(self.action_space.n), size=obs.shape[0]).astype(np.int64), {}
-
-    def state(self):
-        return {"rng": self._rng.bit_generator.state}
-
-    def load_state(self, state):
-        self._rng.bit_generator.state = state["rng"]
+from mlsh_learners.baseline_masters import FixedChoice
 
 
 class FlatPolicy:

@@ -8,7 +8,8 @@ where each sub-policy takes the agent when it alone acts: the mean step directio
 of the world, as arrows on a frame of the world.
 
 Learners act with ``training=False`` here (a population learner acts with its mean). imageio
-(video) and matplotlib (pictures) are imported only when a file is written.
+(video, the ``video`` extra) and matplotlib (pictures, the ``plots`` extra) are imported only when a
+file is written.
 """
 from __future__ import annotations
 
@@ -16,9 +17,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
+from mlsh_core.extras import MissingExtraError, require
+from mlsh_core.learner import LearnerContext
+from mlsh_core.rollout import collect_rollout
 from mlsh_core.tasks import Task, TaskDistribution
+from mlsh_learners.baseline_masters import FixedChoice
 
 # one colour per sub-policy (matplotlib's tab10), as RGB bytes
 SUB_COLORS = np.array([(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
@@ -48,6 +54,39 @@ def _check_sub(sub: int | None, num_subs: int) -> None:
         raise ValueError(f"--sub must be a sub-policy index in 0..{num_subs - 1}, got {sub}")
 
 
+class _Recorder(gym.Wrapper):
+    """Keeps what the rollout does not: every frame, the exact rewards and the agent's position, after the
+    reset and after each step (before the vector env's autoreset replaces the final state). The caller owns
+    the env, so closing the vector env around it leaves the env open."""
+
+    def __init__(self, env: gym.Env, render: bool, position: str | None) -> None:
+        super().__init__(env)
+        self.draw, self.position = render, position
+        self.frames: list[np.ndarray] = []
+        self.positions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+
+    def _record(self) -> None:
+        if self.draw:
+            self.frames.append(self.env.render())
+        if self.position:
+            self.positions.append(np.array(getattr(self.env.unwrapped, self.position), float))
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict]:
+        out = self.env.reset(**kwargs)
+        self._record()
+        return out
+
+    def step(self, action: Any) -> tuple[Any, ...]:
+        out = self.env.step(action)
+        self.rewards.append(float(out[1]))
+        self._record()
+        return out
+
+    def close(self) -> None:
+        pass
+
+
 def episode(env: Any, subs: list, macro_duration: int, task: Task, *, master: Any = None, master_env_id: int = 0,
             sub: int | None = None, seed: int = 0, max_steps: int | None = None, render: bool = True,
             position: str | None = None) -> Episode:
@@ -55,36 +94,34 @@ def episode(env: Any, subs: list, macro_duration: int, task: Task, *, master: An
 
     ``env`` is a single gymnasium env (made with ``render_mode="rgb_array"`` when ``render``);
     ``position`` names an attribute of ``env.unwrapped`` (e.g. ``agent_pixel`` or ``agent_xy``) to
-    record after every step.
+    record after every step. The hierarchy runs through the training rollout (``collect_rollout``, a
+    forced sub-policy as a ``fixed-choice`` master) on a one-env vector env, for ``max_steps`` steps or
+    the env's time limit, cut at the end of the first episode.
     """
     _check_sub(sub, len(subs))
     if sub is None and master is None:
         raise ValueError("give a master to choose the sub-policies, or force one with sub=k")
-    obs, _ = env.reset(seed=seed, options={"task": task})
-    ids = np.array([master_env_id], dtype=np.int64)
-    chosen, rewards, out = [], [], Episode(task, np.zeros(0, np.int64), np.zeros(0))
-    record = (lambda: out.positions.append(np.array(getattr(env.unwrapped, position), float))) if position else None
-    if render:
-        out.frames.append(env.render())
-    if record:
-        record()
-    k, t = 0, 0
-    while max_steps is None or t < max_steps:
-        if t % macro_duration == 0:
-            k = sub if sub is not None else int(np.asarray(master.act(obs[None], ids, False)[0]).reshape(-1)[0])
-        action = subs[k].act(obs[None], np.array([0], dtype=np.int64), False)[0][0]
-        obs, reward, terminated, truncated, _ = env.step(action)
-        chosen.append(k)
-        rewards.append(float(reward))
-        if render:
-            out.frames.append(_with_strip(env.render(), k))
-        if record:
-            record()
-        t += 1
-        if terminated or truncated:
-            break
-    out.subs, out.rewards = np.array(chosen, np.int64), np.array(rewards)
-    return out
+    steps = max_steps or getattr(env.spec, "max_episode_steps", None)
+    if not steps:
+        raise ValueError("the env has no time limit (env.spec.max_episode_steps): give max_steps")
+    if sub is not None:
+        space = gym.spaces.Discrete(len(subs))
+        context = LearnerContext(role="master", index=0, num_envs=1, macro_duration=macro_duration, warmup=1,
+                                 joint=1, rollout_steps=steps)
+        master = FixedChoice(env.observation_space, space, context, {"choice": sub}, 0)
+    recorder = _Recorder(env, render, position)
+    vec = gym.vector.SyncVectorEnv([lambda: recorder], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    try:
+        rollout = collect_rollout(vec, master, subs, task=task, steps=steps, macro_duration=macro_duration,
+                                  rng=np.random.default_rng(seed), env_ids=np.array([master_env_id]),
+                                  train_master=False)
+    finally:
+        vec.close()
+    ended = np.flatnonzero(rollout.terminated[:, 0] | rollout.truncated[:, 0])
+    length = int(ended[0]) + 1 if ended.size else steps
+    chosen = rollout.sub_choice[:length, 0].copy()
+    frames = recorder.frames[:1] + [_with_strip(f, int(k)) for f, k in zip(recorder.frames[1:length + 1], chosen)]
+    return Episode(task, chosen, np.array(recorder.rewards[:length]), frames, recorder.positions[:length + 1])
 
 
 def _with_strip(frame: np.ndarray, k: int) -> np.ndarray:
@@ -101,10 +138,7 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = FPS) ->
         raise ValueError(f"video file must end in one of {', '.join(VIDEO_SUFFIXES)}, got {path.name!r}")
     if not frames:
         raise ValueError("no frames to write")
-    try:
-        import imageio.v2 as imageio
-    except ImportError as exc:
-        raise ValueError("writing a video needs imageio: pip install imageio (and imageio-ffmpeg for .mp4)") from exc
+    imageio = require("imageio.v2", f"writing {path.name}")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.stem + ".partial" + path.suffix)  # an interrupted write never leaves a broken file
     if suffix == ".gif":
@@ -113,8 +147,8 @@ def write_video(frames: list[np.ndarray], path: str | Path, fps: float = FPS) ->
         try:
             writer = imageio.get_writer(tmp, fps=fps, codec="libx264", macro_block_size=1, quality=7)
         except (ImportError, ValueError, RuntimeError) as exc:
-            raise ValueError(f"writing {path.name} needs ffmpeg: pip install imageio-ffmpeg, or write a .gif "
-                             f"({exc})") from exc
+            raise MissingExtraError(f"writing {path.name} needs ffmpeg through imageio-ffmpeg: pip install "
+                                    f"'mlsh[video]', or write a .gif ({exc})") from exc
         with writer:
             for f in frames:
                 writer.append_data(np.asarray(f, np.uint8))
@@ -160,13 +194,15 @@ def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, e
             raise ValueError(f"task {tasks.name!r} has no agent_pixel on its env: the movement picture is for the "
                              "2D tasks; write a video instead (--out FILE.gif or .mp4)")
         task = tasks.sample(np.random.default_rng(seed)) if task is None else task
-        panels = []
+        panels, background = [], None
         for k in range(len(subs)):  # every episode in the same world (one env seed): the policy's sampling varies
-            tracks = [episode(env, subs, 1, task, sub=k, seed=seed, max_steps=max_steps, render=False,
-                              position="agent_pixel").positions for _ in range(episodes)]
+            tracks = []
+            for _ in range(episodes):
+                ep = episode(env, subs, 1, task, sub=k, seed=seed, max_steps=max_steps, render=background is None,
+                             position="agent_pixel")
+                background = ep.frames[0] if background is None else background  # the world after the reset
+                tracks.append(ep.positions)
             panels.append(tracks)
-        env.reset(seed=seed, options={"task": task})
-        background = env.render()
     finally:
         env.close()
     return _draw_movement(background, panels, Path(path), bins, f"{tasks.name}, task {tasks.describe(task)}")
@@ -176,11 +212,9 @@ def _draw_movement(background: np.ndarray, panels: list[list[np.ndarray]], path:
                    title: str) -> Path:
     if path.suffix.lower() not in PICTURE_SUFFIXES:
         raise ValueError(f"picture file must end in one of {', '.join(PICTURE_SUFFIXES)}, got {path.name!r}")
-    from mlsh_core.plots import _pyplot
+    from mlsh_tools.plots import pyplot
 
-    plt = _pyplot()
-    if plt is None:
-        raise ValueError("drawing the picture needs matplotlib: pip install matplotlib")
+    plt = pyplot(f"drawing {path.name}")
     height, width = background.shape[:2]
     fig, axes = plt.subplots(1, len(panels), figsize=(3.2 * len(panels), 3.4), squeeze=False)
     for k, (ax, tracks) in enumerate(zip(axes[0], panels)):
@@ -209,7 +243,8 @@ def _draw_movement(background: np.ndarray, panels: list[list[np.ndarray]], path:
 
 
 def displacements(env: Any, subs: list, macro_duration: int, task: Task, master: Any = None, *, episodes: int = 4,
-                  seed: int = 0, position: str = "agent_xy", master_env_id: int = 0) -> dict[int, np.ndarray]:
+                  seed: int = 0, position: str = "agent_xy", master_env_id: int = 0,
+                  max_steps: int | None = None) -> dict[int, np.ndarray]:
     """Displacement of the agent over each macro step, grouped by the sub-policy that acted in it.
 
     With a master, it chooses (``episodes`` episodes); without one, each sub-policy in turn is forced
@@ -221,7 +256,7 @@ def displacements(env: Any, subs: list, macro_duration: int, task: Task, master:
     plays = [None] * episodes if master is not None else [k for k in range(len(subs)) for _ in range(episodes)]
     for forced in plays:
         ep = episode(env, subs, macro_duration, task, master=master, master_env_id=master_env_id, sub=forced,
-                     seed=int(rng.integers(2**31)), render=False, position=position)
+                     seed=int(rng.integers(2**31)), render=False, position=position, max_steps=max_steps)
         pos = np.asarray(ep.positions)
         for start in range(0, len(ep.subs), macro_duration):
             stop = min(start + macro_duration, len(ep.subs))

@@ -1,9 +1,21 @@
-"""mlsh_core: the backend-neutral core of MLSH (numpy and gymnasium only)."""
-from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, check_learner_fits
-from mlsh_core.rollout import Rollout, collect_rollout
-from mlsh_core.tasks import TaskDefaults, TaskDistribution
-from mlsh_core.views import View, gae, master_view, sub_policy_views
+"""mlsh_core: the backend-neutral core of MLSH (numpy and gymnasium only), and its Python API.
 
-__all__ = ["Learner", "LearnerContext", "LearnerSpec", "Rollout", "TaskDefaults", "TaskDistribution", "View",
-           "check_learner_fits", "collect_rollout", "gae", "master_view", "sub_policy_views"]
+    import mlsh_core as mlsh
+    run = mlsh.Run(task="moving_bandits", total_steps=200_000, out="runs/demo")
+    run.train(callback=lambda rows: False)      # return True to stop
+    result = run.evaluate(tasks=5)               # fresh masters on unseen tasks, φ frozen
+    hierarchy = mlsh.Hierarchy.load("runs/demo")  # φ alone, no env built
+"""
 __version__ = "0.1.0"
+
+from mlsh_core.api import Hierarchy, Run  # noqa: E402
+from mlsh_core.evaluation import EvalResult  # noqa: E402
+from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, check_learner_fits  # noqa: E402
+from mlsh_core.rollout import Rollout, collect_rollout  # noqa: E402
+from mlsh_core.tasks import TaskDefaults, TaskDistribution  # noqa: E402
+from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError  # noqa: E402
+from mlsh_core.views import View, gae, master_view, sub_policy_views  # noqa: E402
+
+__all__ = ["EvalResult", "Hierarchy", "Learner", "LearnerContext", "LearnerSpec", "MetaTrainer", "Rollout", "Run",
+           "RunConfig", "TaskDefaults", "TaskDistribution", "TrainingError", "View", "check_learner_fits",
+           "collect_rollout", "gae", "master_view", "sub_policy_views"]

@@ -96,3 +96,25 @@ def load(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"{path} is not an mlsh checkpoint (format {meta.get('format')!r}, "
                               f"expected {FORMAT!r})")
     return _join(meta["state"], arrays)
+
+
+def space_state(space: Any) -> dict[str, Any] | None:
+    """A Box or Discrete space as checkpoint data (None for other spaces), so a hierarchy loads without an env."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "Discrete", "n": int(space.n), "start": int(space.start)}
+    if isinstance(space, gym.spaces.Box):
+        return {"type": "Box", "low": np.asarray(space.low), "high": np.asarray(space.high),
+                "dtype": np.dtype(space.dtype).name}
+    return None
+
+
+def space_from_state(state: dict[str, Any]) -> Any:
+    import gymnasium as gym
+
+    if state["type"] == "Discrete":
+        return gym.spaces.Discrete(int(state["n"]), start=int(state["start"]))
+    if state["type"] == "Box":
+        return gym.spaces.Box(state["low"], state["high"], dtype=np.dtype(state["dtype"]))
+    raise CheckpointError(f"unknown space type {state['type']!r} in the checkpoint")

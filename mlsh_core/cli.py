@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import shlex
 import shutil
 import sys
 import textwrap
@@ -206,10 +207,13 @@ def build_trainer(args: argparse.Namespace):
             trainer = MetaTrainer.from_checkpoint(args.resume, **_resume_overrides(args))
             print(f"resuming {args.resume} at iteration {trainer.iteration}, {trainer.env_steps} env steps",
                   file=sys.stderr)
+            trainer.command = shlex.join(["mlsh", *args.argv])
             return trainer, Path(args.resume)
         cfg = run_config(args)
         out = Path(getattr(args, "out", None) or f"runs/{cfg.task}-seed{cfg.seed}")
-        return MetaTrainer(cfg, out), out
+        trainer = MetaTrainer(cfg, out)
+    trainer.command = shlex.join(["mlsh", *args.argv])
+    return trainer, out
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -471,6 +475,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version")):
         argv = ["train", *argv]  # training is the default command
     args = build_parser().parse_args(argv)  # an argparse usage error exits with status 2 itself
+    args.argv = argv
     try:
         return args.func(args)
     except UsageError as exc:

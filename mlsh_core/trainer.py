@@ -9,7 +9,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import shlex
+import sys
 import time
+from importlib import metadata
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -120,6 +123,7 @@ class MetaTrainer:
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0
+        self.command: str | None = None  # the command line config.json records (default: the process's)
         self.make_master(0, 0)  # masters are built per task, later: a bad master option fails here, before training
 
     # -- learners ---------------------------------------------------------------------------------
@@ -165,7 +169,9 @@ class MetaTrainer:
 
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
+        spaces = {"observation": checkpoint.space_state(self.obs_space), "action": checkpoint.space_state(self.act_space)}
         return {"config": self.cfg.to_json(), "iteration": self.iteration, "env_steps": self.env_steps,
+                "spaces": spaces if None not in spaces.values() else None,
                 "task_sampler": self.task_sampler.state(), "subs": [s.state() for s in self.subs],
                 "groups": [g.state() for g in self.groups]}
 
@@ -198,13 +204,17 @@ class MetaTrainer:
             g.close()
 
     # -- the loop ---------------------------------------------------------------------------------
-    def train(self, on_iteration: Callable[[list[dict[str, Any]]], None] | None = None) -> None:
-        """Iterate until ``total_steps`` env steps in all, logging and checkpointing into ``out``."""
+    def train(self, on_iteration: Callable[[list[dict[str, Any]]], bool | None] | None = None) -> bool:
+        """Iterate until ``total_steps`` env steps in all, logging and checkpointing into ``out``.
+
+        ``on_iteration(rows)`` is called after every iteration with its metrics rows (one per group);
+        returning True stops training there (a checkpoint is written first). Returns whether it stopped so.
+        """
         cfg = self.cfg
         csv_log = tb = None
         if self.out is not None:
             self.out.mkdir(parents=True, exist_ok=True)
-            (self.out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
+            write_run_record(self.out, self)
             csv_log = MetricsCSV(self.out / "metrics.csv", keep_until_iteration=self.iteration)
             tb = TensorBoardWriter(self.out / "tensorboard")
         progress = Progress(cfg.total_steps, initial=min(self.env_steps, cfg.total_steps))
@@ -218,21 +228,47 @@ class MetaTrainer:
                     raise TrainingError(f"training stopped at iteration {self.iteration}: {exc}; the last good "
                                         f"checkpoint is kept") from exc
                 rows = self.rows(results, sub_metrics)
+                stop = bool(on_iteration(rows)) if on_iteration is not None else False
                 if csv_log is not None:
                     csv_log.append([{k: format_value(v) for k, v in r.items()} for r in rows])
                     tb.scalars(self.env_steps, _tb_scalars(rows, time.time() - start, self.env_steps - start_steps))
-                    if self.iteration % cfg.checkpoint_every == 0 or self.env_steps >= cfg.total_steps:
+                    if stop or self.iteration % cfg.checkpoint_every == 0 or self.env_steps >= cfg.total_steps:
                         tb.flush()
                         self.save()
-                if on_iteration is not None:
-                    on_iteration(rows)
                 rets = [r["episode_return_mean"] for r in rows if not math.isnan(r["episode_return_mean"])]
                 progress.update(self.env_steps - before,
                                 f"iter {self.iteration} return {np.mean(rets) if rets else float('nan'):.2f}")
+                if stop:
+                    return True
+            return False
         finally:
             progress.close()
             if tb is not None:
                 tb.close()
+
+
+def run_record(trainer: MetaTrainer) -> dict[str, Any]:
+    """What ``config.json`` records: the settings, every learner option in effect (defaults included), the
+    versions of the libraries that shape the numbers, and the command line."""
+    cfg = trainer.cfg
+    from mlsh_core import __version__
+
+    versions: dict[str, str | None] = {"mlsh": __version__}
+    for name in ("numpy", "gymnasium", "torch", "jax", "optax", "mujoco", "pymunk"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None  # not installed
+    return {"config": cfg.to_json(),
+            "learner_options": {"master": {**trainer.master_cls.default_config("master"), **cfg.master_opts},
+                                "sub": {**trainer.sub_cls.default_config("sub"), **cfg.sub_opts}},
+            "versions": versions, "command": trainer.command or shlex.join(sys.argv)}
+
+
+def write_run_record(folder: Path, trainer: MetaTrainer) -> Path:
+    path = Path(folder) / "config.json"
+    path.write_text(json.dumps(run_record(trainer), indent=2, default=list))
+    return path
 
 
 def _check_finite(metrics: dict[str, float], who: str) -> None:

@@ -107,6 +107,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                      help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
     io = p.add_argument_group("files and evaluation")
+    io.add_argument("--config", metavar="FILE.toml",
+                    help="settings from a TOML file: any of these flags by name (e.g. warmup = 2, out = \"runs/a\"), "
+                         "and tables [master_opts], [sub_opts], [task_opts]; flags given here override it")
     io.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
     io.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
     io.add_argument("--eval-tasks", type=int, metavar="T",
@@ -174,6 +177,68 @@ COMMANDS = ("train", "list", "eval", "render")
 
 # ---------------------------------------------------------------------------------------------- train
 
+def _train_actions() -> dict[str, argparse.Action]:
+    """The train flags' argparse actions by destination (what a --config file may set, and their types)."""
+    parser = argparse.ArgumentParser(argument_default=argparse.SUPPRESS)
+    add_train_arguments(parser)
+    return {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
+
+
+def read_config_file(path: str) -> dict[str, Any]:
+    """A TOML file's settings as train-flag destinations; each value is checked as its flag would be."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"--config: no file {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"--config {path} is not valid TOML: {exc}") from None
+    actions = _train_actions()
+    tables = set(OPTION_FIELDS.values())
+    valid = sorted({*actions, *tables} - set(OPTION_FIELDS))
+    out: dict[str, Any] = {}
+    for raw_key, value in data.items():
+        key = raw_key.replace("-", "_")
+        if key in tables:
+            if not isinstance(value, dict):
+                raise UsageError(f"--config {path}: {raw_key} must be a table ([{key}]), got {value!r}")
+            out[key] = value
+            continue
+        action = actions.get(key)
+        if action is None or key in OPTION_FIELDS:
+            raise UsageError(f"--config {path}: unknown setting {raw_key!r}; valid: {', '.join(valid)}")
+        out[key] = _check_setting(path, raw_key, value, action)
+    return out
+
+
+def _check_setting(path: str, key: str, value: Any, action: argparse.Action) -> Any:
+    if isinstance(action, argparse._StoreFalseAction):  # --no-stagger: the file says stagger = true/false
+        kind, ok = "true or false", isinstance(value, bool)
+    elif action.type is int:
+        kind, ok = "an integer", isinstance(value, int) and not isinstance(value, bool)
+    elif action.type is float:
+        kind, ok = "a number", isinstance(value, (int, float)) and not isinstance(value, bool)
+    else:
+        kind, ok = "a string", isinstance(value, str)
+    if ok and action.choices is not None and value not in action.choices:
+        kind, ok = f"one of {', '.join(action.choices)}", False
+    if not ok:
+        raise UsageError(f"--config {path}: {key} must be {kind}, got {value!r}")
+    return float(value) if action.type is float else value
+
+
+def with_config_file(args: argparse.Namespace) -> argparse.Namespace:
+    """The train arguments with a --config file's settings under them (a flag given overrides the file;
+    --master-opt KEY=VALUE entries override the file's [master_opts] key by key)."""
+    given = vars(args)
+    if "config" not in given:
+        return args
+    merged = {**read_config_file(given["config"]), **given}
+    return argparse.Namespace(**merged)
+
+
 def run_config(args: argparse.Namespace) -> RunConfig:
     """The RunConfig of a new run: RunConfig's defaults, overridden by the flags given."""
     given = vars(args)
@@ -181,7 +246,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     values = {name: value for name, value in given.items() if name in fields}
     for flag, name in OPTION_FIELDS.items():
         if flag in given:
-            values[name] = key_values(given[flag], "--" + flag.replace("_", "-"))
+            values[name] = {**values.get(name, {}), **key_values(given[flag], "--" + flag.replace("_", "-"))}
     if "task" not in values:
         raise UsageError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
     return RunConfig(**values)
@@ -192,6 +257,9 @@ def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
     given = vars(args)
     fields = {f.name for f in dataclasses.fields(RunConfig)} | set(OPTION_FIELDS)
     fixed = sorted(name for name in given if name in fields and name != "total_steps")
+    if "config" in given and fixed:
+        raise UsageError(f"--resume continues a run with its own settings; --config {given['config']} sets "
+                         + ", ".join(fixed))
     if fixed:
         raise UsageError(f"--resume continues a run with its own settings; only --total-steps may change, got "
                          + ", ".join("--" + name.replace("_", "-") for name in fixed))
@@ -219,6 +287,7 @@ def build_trainer(args: argparse.Namespace):
 def cmd_train(args: argparse.Namespace) -> int:
     from mlsh_core.trainer import TrainingError
 
+    args = with_config_file(args)
     eval_argv = _eval_after_training(args)
     trainer, out = build_trainer(args)
     c = trainer.cfg

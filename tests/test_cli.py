@@ -170,3 +170,32 @@ def test_bad_option_values_are_refused_before_training(args, message, capsys, tm
     assert main(["--task", "moving_bandits", *TINY, "--out", str(tmp_path / "run"), *args]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "run" / "metrics.csv").exists()
+
+
+def test_config_file_holds_flags_and_options_and_flags_override_it(tmp_path):
+    from mlsh_core.cli import build_parser, run_config, with_config_file
+
+    path = tmp_path / "run.toml"
+    path.write_text('task = "four_rooms"\nwarmup = 3\nenvs-per-group = 2\nstagger = false\nout = "runs/x"\n'
+                    '[master_opts]\nlr = 0.03\nclip_coef = 1.0\n[task_opts]\nslip = 0.1\n')
+    args = with_config_file(build_parser().parse_args(["train", "--config", str(path), "--warmup", "5",
+                                                       "--master-opt", "lr=0.1"]))
+    cfg = run_config(args)
+    assert (cfg.task, cfg.warmup, cfg.envs_per_group, cfg.stagger, args.out) == ("four_rooms", 5, 2, False, "runs/x")
+    assert cfg.master_opts == {"lr": 0.1, "clip_coef": 1.0} and cfg.task_opts == {"slip": 0.1}
+
+
+@pytest.mark.parametrize("text, message", [
+    ('warmup = "two"', "warmup must be an integer, got 'two'"),
+    ("nope = 1", "unknown setting 'nope'; valid: checkpoint_every"),
+    ('switch_mode = "sideways"', "switch_mode must be one of truncate, across"),
+    ("master_opts = 3", "master_opts must be a table"),
+    ("warmup = ", "is not valid TOML"),
+])
+def test_bad_config_files_exit_2_naming_the_setting(tmp_path, capsys, text, message):
+    from mlsh_core.cli import main
+
+    path = tmp_path / "run.toml"
+    path.write_text(text + "\n")
+    assert main(["--config", str(path)]) == 2
+    assert message in capsys.readouterr().err

@@ -1,14 +1,18 @@
-"""The 2D task environments of MLSH: Moving Bandits, Key-Door, Four Rooms.
+"""The task environments of MLSH: Moving Bandits, Key-Door and Four Rooms (2D, pymunk and a grid), and
+the Ant and Humanoid tasks (3D, MuJoCo: the ``mujoco`` extra).
 
-Importing ``envs`` registers the gymnasium ids (each with a natively vectorised
+Importing ``mlsh_envs`` registers every gymnasium id (the 2D ones with a natively vectorised
 ``vector_entry_point`` with same-step autoreset) and exports ``TASKS``, the task distributions by
-name. It imports neither torch/jax nor pymunk (pymunk is loaded when a point-world env is built).
+name. All entry points are strings, so it imports neither torch/jax nor pymunk nor mujoco: pymunk
+loads when a point-world env is built, mujoco when a 3D env is.
 """
 from __future__ import annotations
 
 import gymnasium as gym
 
+from mlsh_envs.ant import AntBanditsTasks, AntMazeTasks, AntObstacleTasks, AntTwowalkTasks
 from mlsh_envs.four_rooms import FourRoomsTasks
+from mlsh_envs.humanoid import HumanoidCombinationTasks, HumanoidWalkCrawlTasks
 from mlsh_envs.key_door import KeyDoorTasks
 from mlsh_envs.moving_bandits import MovingBanditsTasks
 
@@ -23,6 +27,8 @@ for _id, (_module, _name, _steps) in _ENVS.items():
         gym.register(id=_id, entry_point=f"{_module}:{_name}Env", vector_entry_point=f"{_module}:{_name}VectorEnv",
                      max_episode_steps=_steps)
 
-TASKS = {"moving_bandits": MovingBanditsTasks, "key_door": KeyDoorTasks, "four_rooms": FourRoomsTasks}
+TASKS = {cls.name: cls for cls in (MovingBanditsTasks, KeyDoorTasks, FourRoomsTasks, AntTwowalkTasks, AntBanditsTasks,
+                                   AntMazeTasks, AntObstacleTasks, HumanoidWalkCrawlTasks, HumanoidCombinationTasks)}
 
-__all__ = ["TASKS", "FourRoomsTasks", "KeyDoorTasks", "MovingBanditsTasks"]
+__all__ = ["TASKS", "AntBanditsTasks", "AntMazeTasks", "AntObstacleTasks", "AntTwowalkTasks", "FourRoomsTasks",
+           "HumanoidCombinationTasks", "HumanoidWalkCrawlTasks", "KeyDoorTasks", "MovingBanditsTasks"]

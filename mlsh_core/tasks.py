@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import abc
+import json
 from dataclasses import dataclass
 from typing import Any
 
@@ -106,12 +107,18 @@ class TaskSampler:
 
 
 def check_same_spaces(distribution: TaskDistribution, rng: np.random.Generator, samples: int = 8) -> None:
-    """Every task of a distribution must present the same spaces; learners are built once for all."""
+    """Every task of a distribution must present the same spaces (learners are built once for all) and be
+    JSON data (tasks are logged and checkpointed)."""
     env = distribution.make_env()
     try:
         ref = (env.observation_space, env.action_space)
         for _ in range(samples):
             task = distribution.sample(rng)
+            try:
+                json.dumps(task)
+            except TypeError as exc:
+                raise ValueError(f"task {task!r} of {distribution.name!r} is not JSON data ({exc}); a task is plain "
+                                 "data: numbers, strings, lists, dicts") from None
             env.reset(options={"task": task})
             if (env.observation_space, env.action_space) != ref:
                 raise ValueError(f"task {task!r} of {distribution.name!r} changes the spaces from {ref} to "

@@ -60,10 +60,13 @@ def test_check_env_unwrapped_and_made(env_id):
 def test_registration_is_idempotent_and_tasks_exported():
     import importlib
 
+    from mlsh_core import registry
+
     importlib.reload(mlsh_envs)  # registering twice must not warn or fail
-    assert set(mlsh_envs.TASKS) == {"moving_bandits", "key_door", "four_rooms"}
+    assert set(mlsh_envs.TASKS) == set(registry.BUILTIN["mlsh.tasks"])  # the 3D tasks too
     for name, cls in mlsh_envs.TASKS.items():
-        assert issubclass(cls, TaskDistribution) and cls.name == name and cls.env_id in IDS
+        assert issubclass(cls, TaskDistribution) and cls.name == name and cls.env_id in gym.registry
+    assert set(IDS) <= {cls.env_id for cls in mlsh_envs.TASKS.values()}
     d = mlsh_envs.TASKS["moving_bandits"].defaults
     assert (d.episode_length, d.macro_duration, d.num_subs, d.warmup, d.joint, d.rollout_steps, d.envs_per_group) == \
         (50, 10, 2, 9, 1, 2000, 40)
@@ -475,3 +478,11 @@ def test_render_rgb_array(env_id):
     assert gym.make(env_id).unwrapped.render() is None
     with pytest.raises(ValueError):
         gym.make_vec(env_id, num_envs=2, render_mode="human")
+
+
+def test_importing_the_envs_registers_every_id_without_mujoco_or_pymunk():
+    code = ("import sys, gymnasium as gym, mlsh_envs\n"
+            "missing = [c.env_id for c in mlsh_envs.TASKS.values() if c.env_id not in gym.registry]\n"
+            "print(missing, [m for m in ('mujoco', 'pymunk', 'torch', 'jax') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[] []"

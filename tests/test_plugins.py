@@ -1,5 +1,6 @@
-"""Third-party learners: the example plugin installed for real (a dist-info on the path), found by name
-from the CLI; broken and duplicate plugins give a warning naming their distribution, never a crash."""
+"""Third-party learners and tasks: the example packages installed for real (a dist-info on the path), found
+by name from the CLI; broken and duplicate plugins give a warning naming their distribution, never a crash."""
+import csv
 import os
 import shutil
 import subprocess
@@ -13,18 +14,34 @@ pytestmark = pytest.mark.slow
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def site(tmp_path_factory):
-    """The example package installed into a private folder: no network, the system site-packages untouched."""
-    target = tmp_path_factory.mktemp("site")
-    source = tmp_path_factory.mktemp("src") / "learner_plugin"  # a copy: the build leaves build/ and egg-info
-    shutil.copytree(REPO / "examples" / "learner_plugin", source,
-                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+def install_example(name: str, target: Path, scratch: Path) -> None:
+    """pip-install examples/NAME into ``target`` (no network, the system site-packages untouched); skip when
+    this Python cannot build a package offline (setuptools missing, or an old one without ``wheel``)."""
+    import importlib.util
+
+    setuptools = importlib.util.find_spec("setuptools")
+    if setuptools is None:
+        pytest.skip("building the example needs setuptools")
+    from importlib.metadata import version
+
+    major, minor = (int(x) for x in version("setuptools").split(".")[:2])
+    if (major, minor) < (70, 1) and importlib.util.find_spec("wheel") is None:
+        pytest.skip(f"setuptools {major}.{minor} builds wheels only with the 'wheel' package installed")
+    source = scratch / name  # a copy: the build leaves build/ and egg-info
+    shutil.copytree(REPO / "examples" / name, source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     res = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
                           "--quiet", "--target", str(target), str(source)],
                          capture_output=True, text=True, timeout=240)
     assert res.returncode == 0, res.stderr
-    assert list(target.glob("mlsh_reinforce_example-*.dist-info"))
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory):
+    """Both example packages installed into a private folder, as a user would install them."""
+    target = tmp_path_factory.mktemp("site")
+    install_example("learner_plugin", target, tmp_path_factory.mktemp("src"))
+    install_example("task_plugin", target, tmp_path_factory.mktemp("src"))
+    assert list(target.glob("mlsh_reinforce_example-*.dist-info")) and list(target.glob("mlsh_corridor_example-*"))
     return target
 
 
@@ -71,3 +88,31 @@ def test_broken_and_duplicate_plugins_warn_naming_the_distribution(site, tmp_pat
     res = mlsh(os.pathsep.join([str(site), str(bad)]), "--task", "four_rooms", "--master", "reinforce", "--sub", "broken",
                cwd=tmp_path)  # a numpy master: the error is the broken plugin's, with or without torch
     assert res.returncode == 2 and "'broken'" in res.stderr and "cannot be imported" in res.stderr
+
+
+def test_the_installed_task_is_listed_checked_and_trains_by_name(site, tmp_path):
+    res = mlsh(site, "list", cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    line = next(l for l in res.stdout.splitlines() if l.strip().startswith("corridor"))
+    assert "mlsh_corridor_example:CorridorTasks" in line and line.split()[2:7] == ["2", "5", "5", "5", "40"]
+    code = ("from gymnasium.utils.env_checker import check_env\n"
+            "import numpy as np\n"
+            "from mlsh_core import registry\n"
+            "from mlsh_core.tasks import check_same_spaces\n"
+            "tasks = registry.load_task('corridor')()\n"
+            "check_same_spaces(tasks, np.random.default_rng(0))\n"
+            "env = tasks.make_env()\n"
+            "check_env(env.unwrapped)\n"
+            "obs, _ = env.reset(options={'task': 'right'})\n"
+            "print(sum(env.step(1)[1] for _ in range(40)), tasks.oracle_return())")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(REPO)])}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == ["8.0", "8.0"]  # walking right on the right task is the oracle
+    out = tmp_path / "run"
+    res = mlsh(site, "--task", "corridor", "--master", "reinforce", "--sub", "reinforce", "--groups", "2",
+               "--total-steps", "3200", "--out", str(out), cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 4 * 2 and {r["task"] for r in rows} <= {'"left"', '"right"'}  # 3200 / (2 x 400) iterations

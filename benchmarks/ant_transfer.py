@@ -25,7 +25,7 @@ import numpy as np  # noqa: E402
 from experiments.common import markdown_table, plot_curves  # noqa: E402
 
 from mlsh_core import registry  # noqa: E402
-from mlsh_core.baselines import FlatPolicy  # noqa: E402
+from mlsh_tools.flat import FlatPolicy  # noqa: E402
 from mlsh_core.evaluation import evaluate  # noqa: E402
 from mlsh_core.trainer import MetaTrainer  # noqa: E402
 

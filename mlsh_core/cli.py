@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import shlex
 import shutil
 import sys
 import textwrap
@@ -108,6 +109,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                      help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
     io = p.add_argument_group("files and evaluation")
+    io.add_argument("--config", metavar="FILE.toml",
+                    help="settings from a TOML file: any of these flags by name (e.g. warmup = 2, out = \"runs/a\"), "
+                         "and tables [master_opts], [sub_opts], [task_opts]; flags given here override it")
     io.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
     io.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
     io.add_argument("--eval-tasks", type=int, metavar="T",
@@ -131,7 +135,7 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_render_arguments(p: argparse.ArgumentParser) -> None:
-    from mlsh_core import render
+    from mlsh_tools import render
 
     p.set_defaults(func=cmd_render)
     p.add_argument("--run", required=True, help="run folder with a checkpoint")
@@ -175,6 +179,68 @@ COMMANDS = ("train", "list", "eval", "render")
 
 # ---------------------------------------------------------------------------------------------- train
 
+def _train_actions() -> dict[str, argparse.Action]:
+    """The train flags' argparse actions by destination (what a --config file may set, and their types)."""
+    parser = argparse.ArgumentParser(argument_default=argparse.SUPPRESS)
+    add_train_arguments(parser)
+    return {a.dest: a for a in parser._actions if a.dest not in ("help", "config")}
+
+
+def read_config_file(path: str) -> dict[str, Any]:
+    """A TOML file's settings as train-flag destinations; each value is checked as its flag would be."""
+    import tomllib
+
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise UsageError(f"--config: no file {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UsageError(f"--config {path} is not valid TOML: {exc}") from None
+    actions = _train_actions()
+    tables = set(OPTION_FIELDS.values())
+    valid = sorted({*actions, *tables} - set(OPTION_FIELDS))
+    out: dict[str, Any] = {}
+    for raw_key, value in data.items():
+        key = raw_key.replace("-", "_")
+        if key in tables:
+            if not isinstance(value, dict):
+                raise UsageError(f"--config {path}: {raw_key} must be a table ([{key}]), got {value!r}")
+            out[key] = value
+            continue
+        action = actions.get(key)
+        if action is None or key in OPTION_FIELDS:
+            raise UsageError(f"--config {path}: unknown setting {raw_key!r}; valid: {', '.join(valid)}")
+        out[key] = _check_setting(path, raw_key, value, action)
+    return out
+
+
+def _check_setting(path: str, key: str, value: Any, action: argparse.Action) -> Any:
+    if isinstance(action, argparse._StoreFalseAction):  # --no-stagger: the file says stagger = true/false
+        kind, ok = "true or false", isinstance(value, bool)
+    elif action.type is int:
+        kind, ok = "an integer", isinstance(value, int) and not isinstance(value, bool)
+    elif action.type is float:
+        kind, ok = "a number", isinstance(value, (int, float)) and not isinstance(value, bool)
+    else:
+        kind, ok = "a string", isinstance(value, str)
+    if ok and action.choices is not None and value not in action.choices:
+        kind, ok = f"one of {', '.join(action.choices)}", False
+    if not ok:
+        raise UsageError(f"--config {path}: {key} must be {kind}, got {value!r}")
+    return float(value) if action.type is float else value
+
+
+def with_config_file(args: argparse.Namespace) -> argparse.Namespace:
+    """The train arguments with a --config file's settings under them (a flag given overrides the file;
+    --master-opt KEY=VALUE entries override the file's [master_opts] key by key)."""
+    given = vars(args)
+    if "config" not in given:
+        return args
+    merged = {**read_config_file(given["config"]), **given}
+    return argparse.Namespace(**merged)
+
+
 def run_config(args: argparse.Namespace) -> RunConfig:
     """The RunConfig of a new run: RunConfig's defaults, overridden by the flags given."""
     given = vars(args)
@@ -182,7 +248,7 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     values = {name: value for name, value in given.items() if name in fields}
     for flag, name in OPTION_FIELDS.items():
         if flag in given:
-            values[name] = key_values(given[flag], "--" + flag.replace("_", "-"))
+            values[name] = {**values.get(name, {}), **key_values(given[flag], "--" + flag.replace("_", "-"))}
     if "task" not in values:
         raise UsageError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
     return RunConfig(**values)
@@ -194,6 +260,9 @@ def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
     fields = {f.name for f in dataclasses.fields(RunConfig)} | set(OPTION_FIELDS)
     free = ("total_steps", "env_workers")
     fixed = sorted(name for name in given if name in fields and name not in free)
+    if "config" in given and fixed:
+        raise UsageError(f"--resume continues a run with its own settings; --config {given['config']} sets "
+                         + ", ".join(fixed))
     if fixed:
         raise UsageError(f"--resume continues a run with its own settings; only --total-steps and --env-workers may "
                          "change, got " + ", ".join("--" + name.replace("_", "-") for name in fixed))
@@ -209,15 +278,19 @@ def build_trainer(args: argparse.Namespace):
             trainer = MetaTrainer.from_checkpoint(args.resume, **_resume_overrides(args))
             print(f"resuming {args.resume} at iteration {trainer.iteration}, {trainer.env_steps} env steps",
                   file=sys.stderr)
+            trainer.command = shlex.join(["mlsh", *args.argv])
             return trainer, Path(args.resume)
         cfg = run_config(args)
         out = Path(getattr(args, "out", None) or f"runs/{cfg.task}-seed{cfg.seed}")
-        return MetaTrainer(cfg, out), out
+        trainer = MetaTrainer(cfg, out)
+    trainer.command = shlex.join(["mlsh", *args.argv])
+    return trainer, out
 
 
 def cmd_train(args: argparse.Namespace) -> int:
     from mlsh_core.trainer import TrainingError
 
+    args = with_config_file(args)
     eval_argv = _eval_after_training(args)
     trainer, out = build_trainer(args)
     c = trainer.cfg
@@ -231,14 +304,25 @@ def cmd_train(args: argparse.Namespace) -> int:
         return EXIT_TRAINING
     finally:
         trainer.close()
-    from mlsh_core.plots import plot_training
+    from mlsh_tools.plots import plot_training
 
-    png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
+    png = _optional_plot(plot_training, out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
     if eval_argv is None:
         return 0
     return main(["eval", "--run", str(out), *eval_argv])
+
+
+def _optional_plot(draw: Any, *args: Any) -> Path | None:
+    """A plot is a convenience: without matplotlib say so and go on (the CSV files hold the numbers)."""
+    from mlsh_core.extras import MissingExtraError
+
+    try:
+        return draw(*args)
+    except MissingExtraError as exc:
+        print(f"mlsh: note: {exc}", file=sys.stderr)
+        return None
 
 
 def _eval_after_training(args: argparse.Namespace) -> list[str] | None:
@@ -276,7 +360,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
         result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
-    files = write_eval(result, Path(args.out or args.run), prefix=f"eval-{args.task}" if transfer else "eval")
+    from mlsh_tools.plots import plot_eval
+
+    out, prefix = Path(args.out or args.run), f"eval-{args.task}" if transfer else "eval"
+    files = write_eval(result, out, prefix=prefix)
+    png = _optional_plot(plot_eval, result, out / f"{prefix}.png")
+    files += [png] if png else []
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -286,7 +375,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def _render_target(args: argparse.Namespace) -> tuple[Path, bool]:
     """The output file and whether it is a picture (else a video)."""
-    from mlsh_core import render
+    from mlsh_tools import render
 
     out = Path(args.out or Path(args.run) / ("render.gif" if args.sub is None else f"render-sub{args.sub}.gif"))
     picture = out.suffix.lower() in render.PICTURE_SUFFIXES
@@ -330,7 +419,7 @@ def _render_scene(args: argparse.Namespace, trainer, picture: bool):
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from mlsh_core import render
+    from mlsh_tools import render
     from mlsh_core.trainer import MetaTrainer
 
     out, picture = _render_target(args)
@@ -458,6 +547,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version")):
         argv = ["train", *argv]  # training is the default command
     args = build_parser().parse_args(argv)  # an argparse usage error exits with status 2 itself
+    args.argv = argv
     try:
         return args.func(args)
     except UsageError as exc:

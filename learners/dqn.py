@@ -43,6 +43,7 @@ class DQN(Learner):
 
     spec = LearnerSpec(name="dqn", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete,),
                        description="double DQN (replay, target network, epsilon-greedy), PyTorch",
+                       act_extras=("value",),  # max_a Q; it learns from its own TD targets, not given advantages
                        option_help={
                            "lr": "Adam learning rate",
                            "hidden_sizes": "hidden layer widths of the Q-network (tanh)",

@@ -53,6 +53,7 @@ class ES(Learner):
 
     spec = LearnerSpec(name="es", roles=("sub",), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="evolution strategies (antithetic, centred ranks, Adam), numpy only",
+                       view_extras=("env_return",),  # fitness="episode" scores members by it
                        option_help={
                            "lr": "Adam step size on the mean parameters",
                            "noise_std": "sigma of the antithetic Gaussian perturbations",
@@ -217,7 +218,8 @@ class ES(Learner):
         if self.config["fitness"] == "segment":
             return ids, np.bincount(inverse, weights=view.rewards.astype(np.float64)) / counts
         if "env_return" not in view.extras:
-            raise ValueError("es fitness 'episode' needs view.extras['env_return'] (sub_policy_views provides it)")
+            raise ValueError("es fitness 'episode' needs view.extras['env_return'] "
+                             "(sub_policy_views(..., env_return=True) provides it)")
         total = np.bincount(inverse, weights=np.asarray(view.extras["env_return"], np.float64))
         return ids, total / counts  # constant within an env: its mean is the value
 

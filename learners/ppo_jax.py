@@ -1,7 +1,9 @@
 """PPO in JAX (clipped surrogate, GAE, clipped value loss) for either level: the ppo-torch algorithm.
 
-The same config keys, defaults and semantics as ``ppo-torch`` (learners/ppo_torch.py; nothing is
-imported from it, so this learner works without torch), the same parameter names and layouts
+The same config keys, defaults and semantics as ``ppo-torch``: both take their options, config and view
+checks, advantages, minibatch plan, diagnostics and Adam state layout from learners/ppo_common.py, and
+keep only their loss and optimizer step (nothing is imported from ppo_torch, so this learner works
+without torch). The same parameter names and layouts
 (``policy.0.weight`` of shape (out, in), ..., ``log_std`` for Box), so parameters and checkpoints move
 between the two. From the same parameters, batch and minibatch order both give the same update to
 float32 rounding (tests/test_ppo_jax.py).
@@ -30,7 +32,6 @@ the acting and permutation streams are in ``state()``. Acting draws exactly what
 """
 from __future__ import annotations
 
-import collections
 import copy
 import functools
 from typing import Any, Mapping, NamedTuple
@@ -45,9 +46,8 @@ from mlsh_backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state
                           make_optimizer, mlp_apply, mlp_init, numpy_layers, numpy_mlp_forward, params_from_numpy,
                           params_to_numpy, stack_mlps_numpy)
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
-from mlsh_core.views import View, gae
+from mlsh_core.views import View
 from mlsh_learners import ppo_common
-from mlsh_learners.ppo_common import ADV_NORM_MODES
 
 import jax  # noqa: E402  (after backends.jax, which picks the CPU platform unless the user chose one)
 import jax.numpy as jnp  # noqa: E402
@@ -59,7 +59,6 @@ LOG_RATIO_BOUND = 20.0  # as ppo-torch's: exp of a larger log ratio overflows fl
 # two shapes per octave of view size; on Moving Bandits the 8-per-octave grid spent 3/4 of the time compiling).
 _UPDATE_PER_OCTAVE = 2
 _NUMPY_MAX_ROWS = 128  # up to here numpy beats a jitted call (measured crossover 128-256 rows); above, jit
-TRACES: collections.Counter = collections.Counter()  # how often each jitted function was traced (= compiled)
 
 
 class _Static(NamedTuple):
@@ -91,7 +90,6 @@ def _log_prob_entropy(params: dict, head: jax.Array, actions: jax.Array, hp: _St
 
 @functools.partial(jax.jit, static_argnames="hp")
 def _act_forward(params: dict, obs: jax.Array, hp: _Static) -> tuple[jax.Array, jax.Array]:
-    TRACES["act"] += 1
     return _heads(params, obs, hp)
 
 
@@ -99,7 +97,6 @@ def _act_forward(params: dict, obs: jax.Array, hp: _Static) -> tuple[jax.Array, 
 def _evaluate(params: dict, obs: jax.Array, actions: jax.Array, next_obs: jax.Array, hp: _Static
               ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """log π(executed action), V(obs), V(next_obs) under the current parameters: the update's "old" policy."""
-    TRACES["evaluate"] += 1
     head, values = _heads(params, obs, hp)
     log_prob, _ = _log_prob_entropy(params, head, actions, hp)
     return log_prob, values, mlp_apply(params, "value", hp.depth, next_obs)[:, 0]
@@ -112,7 +109,6 @@ def _update(params: dict, opt_state: Any, data: dict, rows: jax.Array, mask: jax
     A step whose mask is empty (padding) changes nothing. A non-finite loss stops the updates there
     (that step and all later ones change nothing) and is reported, as ppo-torch raises at that step.
     """
-    TRACES["update"] += 1
     optimizer = make_optimizer(hp.lr, hp.adam_eps, hp.max_grad_norm)
 
     def loss_fn(p, mb, m, count):
@@ -174,6 +170,7 @@ class PPOJax(Learner):
 
     spec = LearnerSpec(name="ppo-jax", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act",
+                       act_extras=("value",), view_extras=("advantages",),
                        option_help={**ppo_common.OPTION_HELP, "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax computation in the process); other values leave XLA as it is"})
 
     @classmethod
@@ -189,7 +186,7 @@ class PPOJax(Learner):
                  config: Mapping[str, Any], seed: int) -> None:
         super().__init__(observation_space, action_space, context, config, seed)
         cfg = self.config
-        self._check_config(observation_space, action_space)
+        ppo_common.check_config("ppo-jax", cfg, observation_space, action_space)
         configure_threads(int(cfg["num_threads"]))
         init_seed, act_seed, shuffle_seed = derive_seeds(seed, 3)
 
@@ -222,19 +219,6 @@ class PPOJax(Learner):
         self.obs_rms = RunningMeanStd((self._obs_dim,))
         self._rng = np.random.default_rng(act_seed)  # acting samples
         self._shuffle = np.random.default_rng(shuffle_seed)  # minibatch permutations
-
-    def _check_config(self, observation_space: gym.Space, action_space: gym.Space) -> None:
-        cfg = self.config
-        if not isinstance(observation_space, gym.spaces.Box):
-            raise ValueError(f"ppo-jax needs a Box observation space, got {observation_space}")
-        if not isinstance(action_space, self.spec.action_spaces):
-            raise ValueError(f"ppo-jax acts in Discrete or Box action spaces, got {action_space}")
-        if cfg["adv_norm"] not in ADV_NORM_MODES:
-            raise ValueError(f"adv_norm must be one of {ADV_NORM_MODES}, got {cfg['adv_norm']!r}")
-        if int(cfg["epochs"]) < 1:
-            raise ValueError(f"epochs must be >= 1, got {cfg['epochs']}")
-        if int(cfg["minibatch_size"]) <= 0 and int(cfg["num_minibatches"]) <= 0:
-            raise ValueError("set minibatch_size > 0 or num_minibatches > 0")
 
     def _set_params(self, params: Mapping[str, Any]) -> None:
         """Adopt new parameters (numpy or jax) and refresh the numpy mirror that small-batch acting uses."""
@@ -299,11 +283,7 @@ class PPOJax(Learner):
         if n == 0:
             return {}
         cfg = self.config
-        _check_finite(view)
-        given = {"advantages", "returns"} & set(view.extras)
-        if len(given) == 1:
-            raise ValueError(f"view.extras has {given.pop()!r} without its partner; give both advantages and "
-                             "returns, or neither")
+        given = ppo_common.check_view("ppo-jax", view)
         actions = self._actions_array(view.actions, n)  # validated before anything changes
         if cfg["normalize_obs"]:
             self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
@@ -313,16 +293,7 @@ class PPOJax(Learner):
         old_log_prob, old_values, next_values = _evaluate(self._params, obs, padded_actions,
                                                           _pad(self.normalize(view.next_obs), size), self._hp)
         values = np.asarray(old_values)[:n]
-        if given:
-            advantages = np.asarray(view.extras["advantages"], dtype=np.float32).reshape(n)
-            returns = np.asarray(view.extras["returns"], dtype=np.float32).reshape(n)
-        else:
-            advantages = gae(view.rewards, values, np.asarray(next_values)[:n], view.terminated, view.ends,
-                             float(cfg["gamma"]), float(cfg["lam"]))
-            returns = advantages + values
-        if cfg["adv_norm"] == "batch":
-            adv64 = advantages.astype(np.float64)  # float32 sums overflow on huge rewards before the loss check
-            advantages = ((adv64 - adv64.mean()) / (adv64.std() + 1e-8)).astype(np.float32)
+        advantages, returns = ppo_common.advantages_and_returns(view, cfg, values, np.asarray(next_values)[:n], given)
 
         rows, mask = self._minibatch_rows(n)
         data = {"obs": obs, "actions": padded_actions, "old_log_prob": old_log_prob, "old_values": old_values,
@@ -332,23 +303,10 @@ class PPOJax(Learner):
         self._set_params(params)
         stats, valid, bad = np.asarray(stats, dtype=np.float64), np.asarray(valid), np.asarray(bad)
         if bad.any():
-            loss, policy_loss, value_loss = stats[int(np.argmax(bad)), :3]
-            raise FloatingPointError(
-                f"ppo-jax ({self.context.role} {self.context.index}) loss became {loss} (policy {policy_loss}, "
-                f"value {value_loss}); the update stopped at this minibatch (earlier steps were applied); try a "
-                f"lower lr (now {cfg['lr']}) or check the rewards' scale")
-
+            raise ppo_common.loss_error("ppo-jax", self.context, cfg, *stats[int(np.argmax(bad)), :3])
         _, policy_loss, value_loss, entropy, kl_sum, clipped, count = stats[valid].T
-        var_returns = float(np.var(returns))
-        explained = float("nan") if var_returns == 0 else 1.0 - float(np.var(returns - values)) / var_returns
-        return {"policy_loss": float(policy_loss.mean()), "value_loss": float(value_loss.mean()),
-                "entropy": float(entropy.mean()), "approx_kl": float(kl_sum.sum() / count.sum()),
-                "clip_fraction": float(clipped.sum() / count.sum()), "explained_variance": explained}
-
-    def _num_minibatches(self, n: int) -> int:
-        size = int(self.config["minibatch_size"])
-        count = max(1, round(n / size)) if size > 0 else int(self.config["num_minibatches"])
-        return min(count, n)
+        return ppo_common.diagnostics(policy_loss.mean(), value_loss.mean(), entropy.mean(), kl_sum.sum() / count.sum(),
+                                      clipped.sum() / count.sum(), returns, values)
 
     def _epoch_permutations(self, n: int) -> list[np.ndarray]:
         """Each epoch's row order (a seam: the equality test gives both backends the same orders)."""
@@ -361,8 +319,8 @@ class PPOJax(Learner):
         fills the front of its row (mask 1), the rest of the row and any padding step have mask 0. The
         step count is padded only when it depends on n (``minibatch_size`` > 0).
         """
-        m = self._num_minibatches(n)
-        bounds = np.linspace(0, n, m + 1).round().astype(np.int64)
+        bounds = ppo_common.minibatch_bounds(self.config, n)
+        m = len(bounds) - 1
         sizes = np.diff(bounds)
         steps = bucket(m, _UPDATE_PER_OCTAVE) if int(self.config["minibatch_size"]) > 0 else m
         which, position = np.repeat(np.arange(m), sizes), np.arange(n) - np.repeat(bounds[:-1], sizes)
@@ -375,12 +333,8 @@ class PPOJax(Learner):
         return rows.reshape(-1, rows.shape[-1]), mask.reshape(-1, rows.shape[-1])
 
     def _actions_array(self, actions: np.ndarray, n: int) -> np.ndarray:
-        if self._discrete:
-            index = np.asarray(actions).reshape(n).astype(np.int64) - self._action_start
-            if index.size and (index.min() < 0 or index.max() >= self._num_outputs):
-                raise ValueError(f"view.actions outside {self.action_space}: {np.unique(index + self._action_start)}")
-            return index.astype(np.int32)
-        return np.asarray(actions, dtype=np.float32).reshape(n, self._num_outputs)
+        rows = ppo_common.action_rows(actions, n, self.action_space)
+        return rows.astype(np.int32) if self._discrete else rows
 
     # ------------------------------------------------------------------------------------------ state
 
@@ -393,9 +347,10 @@ class PPOJax(Learner):
         self._set_params(params_from_numpy(self._params, params))
 
     def state(self) -> dict[str, Any]:
-        """Parameters, Adam state, observation statistics and both RNG states: an exact resume point."""
+        """Parameters, Adam state (``ppo_common.adam_state``), observation statistics and both RNG states:
+        an exact resume point."""
         return {"parameters": self.parameters(),
-                "optimizer": adam_state_to_numpy(self._opt_state),
+                "optimizer": ppo_common.adam_state(**adam_state_to_numpy(self._opt_state)),
                 "obs_rms": self.obs_rms.state(),
                 "numpy_rng": copy.deepcopy(self._rng.bit_generator.state),
                 "shuffle_rng": copy.deepcopy(self._shuffle.bit_generator.state)}
@@ -408,30 +363,10 @@ class PPOJax(Learner):
         generator has no numpy equivalent). Adam's lr and eps always come from this learner's config.
         """
         self.load_parameters(state["parameters"])
-        optimizer = state["optimizer"]
-        if "param_groups" in optimizer:  # torch's state_dict layout: moments keyed by parameter index
-            saved = optimizer["state"]
-            if saved:
-                if len(saved) != len(self._names):
-                    raise ValueError(f"the torch optimizer state has {len(saved)} parameters, this learner "
-                                     f"{len(self._names)}")
-                optimizer = {"step": int(np.asarray(saved["0"]["step"])),
-                             "exp_avg": {k: saved[str(i)]["exp_avg"] for i, k in enumerate(self._names)},
-                             "exp_avg_sq": {k: saved[str(i)]["exp_avg_sq"] for i, k in enumerate(self._names)}}
-            else:  # a torch optimizer that never stepped
-                optimizer = adam_state_to_numpy(init_optimizer_state(self._optimizer, self._params))
-        self._opt_state = adam_state_from_numpy(init_optimizer_state(self._optimizer, self._params), optimizer)
+        named = ppo_common.read_adam_state(state["optimizer"], self.parameters())
+        self._opt_state = adam_state_from_numpy(init_optimizer_state(self._optimizer, self._params), named)
         self.obs_rms.load_state(state["obs_rms"])
         self._rng.bit_generator.state = copy.deepcopy(dict(state["numpy_rng"]))
         if "shuffle_rng" in state:
             self._shuffle.bit_generator.state = copy.deepcopy(dict(state["shuffle_rng"]))
 
-
-def _check_finite(view: View) -> None:
-    """Refuse non-finite inputs before anything changes, naming the field (NaN would spread silently)."""
-    for name in ("obs", "rewards", "next_obs"):
-        if not np.all(np.isfinite(getattr(view, name))):
-            raise FloatingPointError(f"view.{name} contains NaN or inf; ppo-jax refuses to update on it")
-    for name in ("advantages", "returns"):
-        if name in view.extras and not np.all(np.isfinite(view.extras[name])):
-            raise FloatingPointError(f"view.extras[{name!r}] contains NaN or inf; ppo-jax refuses to update on it")

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -35,9 +35,8 @@ from mlsh_backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_p
                             numpy_mlp_forward, numpy_to_module, optimizer_state_from_numpy,
                             optimizer_state_to_numpy, stack_mlps_numpy, to_numpy, to_tensor)
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
-from mlsh_core.views import View, gae
+from mlsh_core.views import View
 from mlsh_learners import ppo_common
-from mlsh_learners.ppo_common import ADV_NORM_MODES
 
 _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is faster (see stack_mlps_numpy)
 # |log ratio| bound before exp: a randomly replaced master choice can have log-prob ~ -100 under a committed
@@ -51,7 +50,7 @@ class PPOTorch(Learner):
 
     spec = LearnerSpec(name="ppo-torch", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="PPO (clip, GAE, value clipping), PyTorch; numpy forward for acting",
-                       option_help=ppo_common.OPTION_HELP)
+                       option_help=ppo_common.OPTION_HELP, act_extras=("value",), view_extras=("advantages",))
 
     # ------------------------------------------------------------------------------------------ config
 
@@ -66,7 +65,7 @@ class PPOTorch(Learner):
                  config: Mapping[str, Any], seed: int) -> None:
         super().__init__(observation_space, action_space, context, config, seed)
         cfg = self.config
-        self._check_config(observation_space, action_space)
+        ppo_common.check_config("ppo-torch", cfg, observation_space, action_space)
         configure_threads(int(cfg["num_threads"]))
         init_seed, act_seed, shuffle_seed = derive_seeds(seed, 3)
 
@@ -95,23 +94,14 @@ class PPOTorch(Learner):
         # fused=True: one kernel for all parameters; the fastest Adam on CPU for these tiny tensors
         self.optimizer = torch.optim.Adam(self._params, lr=float(cfg["lr"]), eps=float(cfg["adam_eps"]), fused=True)
 
+        self._hp = _Hyper(clip=float(cfg["clip_coef"]), ent_coef=float(cfg["ent_coef"]), vf_coef=float(cfg["vf_coef"]),
+                          max_grad_norm=float(cfg["max_grad_norm"]), clip_vloss=bool(cfg["clip_vloss"]),
+                          minibatch_adv_norm=cfg["adv_norm"] == "minibatch")
+
         self.obs_rms = RunningMeanStd((self._obs_dim,))
         self._rng = np.random.default_rng(act_seed)  # acting samples
         self._shuffle = make_generator(shuffle_seed)  # minibatch permutations
         self._refresh_numpy_mirror()
-
-    def _check_config(self, observation_space: gym.Space, action_space: gym.Space) -> None:
-        cfg = self.config
-        if not isinstance(observation_space, gym.spaces.Box):
-            raise ValueError(f"ppo-torch needs a Box observation space, got {observation_space}")
-        if not isinstance(action_space, self.spec.action_spaces):
-            raise ValueError(f"ppo-torch acts in Discrete or Box action spaces, got {action_space}")
-        if cfg["adv_norm"] not in ADV_NORM_MODES:
-            raise ValueError(f"adv_norm must be one of {ADV_NORM_MODES}, got {cfg['adv_norm']!r}")
-        if int(cfg["epochs"]) < 1:
-            raise ValueError(f"epochs must be >= 1, got {cfg['epochs']}")
-        if int(cfg["minibatch_size"]) <= 0 and int(cfg["num_minibatches"]) <= 0:
-            raise ValueError("set minibatch_size > 0 or num_minibatches > 0")
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         """Observations as the networks see them: flat float32, normalised and clipped if configured."""
@@ -161,48 +151,16 @@ class PPOTorch(Learner):
     def update(self, view: View) -> dict[str, float]:
         """Epochs of clipped-surrogate minibatch steps on the view.
 
-        Returns the means over all minibatch steps of policy_loss, value_loss and entropy; approx_kl and
-        clip_fraction over all rows seen; explained_variance of the update's starting values (NaN when the
-        returns are constant). An empty view returns {} and changes nothing.
+        Returns ``ppo_common.diagnostics``: the means over all minibatch steps of policy_loss, value_loss
+        and entropy, approx_kl and clip_fraction over all rows seen, explained_variance of the update's
+        starting values. An empty view returns {} and changes nothing.
         """
         n = len(view)
         if n == 0:
             return {}
-        cfg = self.config
-        _check_finite(view)
-        given = {"advantages", "returns"} & set(view.extras)
-        if len(given) == 1:
-            raise ValueError(f"view.extras has {given.pop()!r} without its partner; give both advantages and "
-                             "returns, or neither")
-        actions = self._actions_tensor(view.actions, n)  # validated before anything changes
-        if cfg["normalize_obs"]:
-            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
-
-        # What the current parameters say about the executed actions: the "old" policy of this update.
-        obs = to_tensor(self.normalize(view.obs))
-        with torch.no_grad():
-            old_log_prob, _ = self._log_prob_entropy(obs, actions)
-            old_values = self._values(obs)
-            next_values = self._values(to_tensor(self.normalize(view.next_obs)))
-        values = to_numpy(old_values)
-        if given:
-            advantages = np.asarray(view.extras["advantages"], dtype=np.float32).reshape(n)
-            returns = np.asarray(view.extras["returns"], dtype=np.float32).reshape(n)
-        else:
-            advantages = gae(view.rewards, values, to_numpy(next_values), view.terminated, view.ends,
-                             float(cfg["gamma"]), float(cfg["lam"]))
-            returns = advantages + values
-        if cfg["adv_norm"] == "batch":
-            adv64 = advantages.astype(np.float64)  # float32 sums overflow on huge rewards before the loss check
-            advantages = ((adv64 - adv64.mean()) / (adv64.std() + 1e-8)).astype(np.float32)
-        adv_t, ret_t = to_tensor(advantages), to_tensor(returns)
-
-        clip, ent_coef, vf_coef = float(cfg["clip_coef"]), float(cfg["ent_coef"]), float(cfg["vf_coef"])
-        max_grad_norm = float(cfg["max_grad_norm"])
-        minibatch_adv_norm, clip_vloss = cfg["adv_norm"] == "minibatch", bool(cfg["clip_vloss"])
-        per_row = torch.stack([old_log_prob, old_values, adv_t, ret_t], dim=1)
-        bounds = np.linspace(0, n, self._num_minibatches(n) + 1).round().astype(int).tolist()
-        params, optimizer_step = self._params, adam_step_fn(self.optimizer)
+        obs, actions, per_row, values, returns = self._prepare(view)
+        bounds = ppo_common.minibatch_bounds(self.config, n).tolist()
+        optimizer_step = adam_step_fn(self.optimizer)
         # Diagnostics stay detached tensors until the end (one conversion for all steps, not three per step).
         losses: list[torch.Tensor] = []
         ratios: list[torch.Tensor] = []
@@ -211,72 +169,80 @@ class PPOTorch(Learner):
             # One gather per epoch; the minibatches are then contiguous slices (cheaper than indexing each).
             epoch_obs, epoch_actions, epoch_rows = obs[permutation], actions[permutation], per_row[permutation]
             for start, stop in zip(bounds[:-1], bounds[1:]):
-                # (mb, 1) columns throughout the step: no squeeze views in the graph
-                mb_old_log_prob, mb_old_values, mb_adv, mb_returns = epoch_rows[start:stop].split(1, dim=1)
-                if minibatch_adv_norm:
-                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std(correction=0) + 1e-8)
-                mb_obs = epoch_obs[start:stop]
-                log_prob, entropy = self._log_prob_entropy(mb_obs, epoch_actions[start:stop], bool(ent_coef),
-                                                           keepdim=True)
-                log_ratio = (log_prob - mb_old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
-                ratio = log_ratio.exp()
-                neg_adv = -mb_adv
-                policy_loss = torch.max(neg_adv * ratio, neg_adv * ratio.clamp(1 - clip, 1 + clip)).mean()
-
-                new_values = self._values(mb_obs, keepdim=True)
-                if clip_vloss:
-                    clipped = mb_old_values + (new_values - mb_old_values).clamp(-clip, clip)
-                    value_loss = 0.5 * torch.max((new_values - mb_returns).square(),
-                                                 (clipped - mb_returns).square()).mean()
-                else:
-                    value_loss = 0.5 * (new_values - mb_returns).square().mean()
-                entropy = entropy.mean()
-                loss = policy_loss + vf_coef * value_loss
-                if ent_coef:  # with the default 0 the entropy stays out of the graph (~10% of a step)
-                    loss = loss - ent_coef * entropy
-                if not math.isfinite(loss.item()):
-                    raise FloatingPointError(
-                        f"ppo-torch ({self.context.role} {self.context.index}) loss became {loss.item()} "
-                        f"(policy {policy_loss.item()}, value {value_loss.item()}); the update stopped at this "
-                        f"minibatch (earlier steps were applied); try a lower lr (now {cfg['lr']}) or check the "
-                        f"rewards' scale")
-
-                for p in params:  # cheaper than optimizer.zero_grad on ~1 ms steps
-                    p.grad = None
-                loss.backward()
-                if max_grad_norm > 0:  # clip_grad_norm_(params, max_grad_norm, foreach=True), the same ops
-                    clip_grad_norm([p.grad for p in params if p.grad is not None], max_grad_norm)
-                optimizer_step()  # optimizer.step(), the same fused Adam kernel
-                losses += (policy_loss.detach(), value_loss.detach(), entropy.detach())
-                ratios.append(ratio.detach())
-                log_ratios.append(log_ratio.detach())
+                *step_losses, ratio, log_ratio = self._minibatch_step(
+                    epoch_obs[start:stop], epoch_actions[start:stop], epoch_rows[start:stop], optimizer_step)
+                losses += step_losses
+                ratios.append(ratio)
+                log_ratios.append(log_ratio)
         self._refresh_numpy_mirror()
 
         policy_loss, value_loss, entropy = torch.stack(losses).view(-1, 3).mean(0).tolist()
         ratio, log_ratio = torch.cat(ratios), torch.cat(log_ratios)
         approx_kl = ((ratio - 1) - log_ratio).mean().item()  # the low-variance k3 estimator, over all rows
-        clip_fraction = ((ratio - 1).abs() > clip).float().mean().item()
-        var_returns = float(np.var(returns))
-        explained = float("nan") if var_returns == 0 else 1.0 - float(np.var(returns - values)) / var_returns
-        return {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy, "approx_kl": approx_kl,
-                "clip_fraction": clip_fraction, "explained_variance": explained}
+        clip_fraction = ((ratio - 1).abs() > self._hp.clip).float().mean().item()
+        return ppo_common.diagnostics(policy_loss, value_loss, entropy, approx_kl, clip_fraction, returns, values)
+
+    def _prepare(self, view: View) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, np.ndarray, np.ndarray]:
+        """Check the view, update the observation statistics, and evaluate the executed actions under the
+        current parameters (the update's "old" policy): the rows every minibatch step reads."""
+        n, cfg = len(view), self.config
+        given = ppo_common.check_view("ppo-torch", view)
+        actions = self._actions_tensor(view.actions, n)  # validated before anything changes
+        if cfg["normalize_obs"]:
+            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
+        obs = to_tensor(self.normalize(view.obs))
+        with torch.no_grad():
+            old_log_prob, _ = self._log_prob_entropy(obs, actions)
+            old_values = self._values(obs)
+            next_values = self._values(to_tensor(self.normalize(view.next_obs)))
+        values = to_numpy(old_values)
+        advantages, returns = ppo_common.advantages_and_returns(view, cfg, values, to_numpy(next_values), given)
+        per_row = torch.stack([old_log_prob, old_values, to_tensor(advantages), to_tensor(returns)], dim=1)
+        return obs, actions, per_row, values, returns
+
+    def _minibatch_step(self, mb_obs: torch.Tensor, mb_actions: torch.Tensor, mb_rows: torch.Tensor,
+                        optimizer_step: Any) -> tuple[torch.Tensor, ...]:
+        """The loss on one minibatch and one clipped Adam step; returns the detached losses, ratio, log ratio."""
+        hp = self._hp
+        # (mb, 1) columns throughout the step: no squeeze views in the graph
+        mb_old_log_prob, mb_old_values, mb_adv, mb_returns = mb_rows.split(1, dim=1)
+        if hp.minibatch_adv_norm:
+            mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std(correction=0) + 1e-8)
+        log_prob, entropy = self._log_prob_entropy(mb_obs, mb_actions, bool(hp.ent_coef), keepdim=True)
+        log_ratio = (log_prob - mb_old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
+        ratio = log_ratio.exp()
+        neg_adv = -mb_adv
+        policy_loss = torch.max(neg_adv * ratio, neg_adv * ratio.clamp(1 - hp.clip, 1 + hp.clip)).mean()
+
+        new_values = self._values(mb_obs, keepdim=True)
+        if hp.clip_vloss:
+            clipped = mb_old_values + (new_values - mb_old_values).clamp(-hp.clip, hp.clip)
+            value_loss = 0.5 * torch.max((new_values - mb_returns).square(), (clipped - mb_returns).square()).mean()
+        else:
+            value_loss = 0.5 * (new_values - mb_returns).square().mean()
+        entropy = entropy.mean()
+        loss = policy_loss + hp.vf_coef * value_loss
+        if hp.ent_coef:  # with the default 0 the entropy stays out of the graph (~10% of a step)
+            loss = loss - hp.ent_coef * entropy
+        if not math.isfinite(loss.item()):
+            raise ppo_common.loss_error("ppo-torch", self.context, self.config, loss.item(), policy_loss.item(),
+                                        value_loss.item())
+
+        for p in self._params:  # cheaper than optimizer.zero_grad on ~1 ms steps
+            p.grad = None
+        loss.backward()
+        if hp.max_grad_norm > 0:  # clip_grad_norm_(params, max_grad_norm, foreach=True), the same ops
+            clip_grad_norm([p.grad for p in self._params if p.grad is not None], hp.max_grad_norm)
+        optimizer_step()  # optimizer.step(), the same fused Adam kernel
+        return policy_loss.detach(), value_loss.detach(), entropy.detach(), ratio.detach(), log_ratio.detach()
 
     def _epoch_permutations(self, n: int) -> list[torch.Tensor]:
         """Each epoch's row order (a seam: tests/test_ppo_jax.py gives both backends the same orders)."""
         return [torch.randperm(n, generator=self._shuffle) for _ in range(int(self.config["epochs"]))]
 
-    def _num_minibatches(self, n: int) -> int:
-        size = int(self.config["minibatch_size"])
-        count = max(1, round(n / size)) if size > 0 else int(self.config["num_minibatches"])
-        return min(count, n)
-
     def _actions_tensor(self, actions: np.ndarray, n: int) -> torch.Tensor:
-        if self._discrete:
-            index = np.asarray(actions).reshape(n).astype(np.int64) - self._action_start
-            if index.size and (index.min() < 0 or index.max() >= self._num_outputs):
-                raise ValueError(f"view.actions outside {self.action_space}: {np.unique(index + self._action_start)}")
-            return torch.as_tensor(index)
-        return to_tensor(np.asarray(actions, dtype=np.float32).reshape(n, self._num_outputs))
+        rows = ppo_common.action_rows(actions, n, self.action_space)
+        return torch.as_tensor(rows) if self._discrete else to_tensor(rows)
 
     # ------------------------------------------------------------------------------------------ state
 
@@ -304,9 +270,10 @@ class PPOTorch(Learner):
         self._refresh_numpy_mirror()
 
     def state(self) -> dict[str, Any]:
-        """Parameters, Adam state, observation statistics and both RNG states: an exact resume point."""
+        """Parameters, Adam state (``ppo_common.adam_state``), observation statistics and both RNG states:
+        an exact resume point."""
         return {"parameters": self.parameters(),
-                "optimizer": optimizer_state_to_numpy(self.optimizer),
+                "optimizer": self._adam_state(),
                 "obs_rms": self.obs_rms.state(),
                 "numpy_rng": copy.deepcopy(self._rng.bit_generator.state),
                 "torch_rng": generator_state_to_numpy(self._shuffle)}
@@ -319,40 +286,41 @@ class PPOTorch(Learner):
         step, statistics, acting RNG; the minibatch order continues from this learner's own stream).
         """
         self.load_parameters(state["parameters"])
-        optimizer = state["optimizer"]
-        if "param_groups" not in optimizer:  # a ppo-jax state: Adam step and moments keyed by parameter name
-            optimizer = self._torch_adam_state(optimizer)
-        if optimizer is not None:
-            optimizer_state_from_numpy(self.optimizer, optimizer)
-        for group in self.optimizer.param_groups:
-            group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
+        self._load_adam_state(ppo_common.read_adam_state(state["optimizer"], self.parameters()))
         self.obs_rms.load_state(state["obs_rms"])
         self._rng.bit_generator.state = copy.deepcopy(dict(state["numpy_rng"]))
         if "torch_rng" in state:  # a ppo-jax state has none: the minibatch order continues from our own stream
             generator_state_from_numpy(self._shuffle, state["torch_rng"])
 
-    def _torch_adam_state(self, named: Mapping[str, Any]) -> dict[str, Any] | None:
-        """ppo-jax's Adam state ({"step", "exp_avg": {name: m}, "exp_avg_sq": {name: v}}) in torch's layout."""
-        step = int(np.asarray(named["step"]))
-        if step == 0:
-            return None  # never stepped: the fresh optimizer is the same
-        names = list(self.parameters())
-        if set(named["exp_avg"]) != set(names):
-            raise ValueError(f"the optimizer state is for parameters {sorted(named['exp_avg'])}, this learner has "
-                             f"{sorted(names)}")
+    def _adam_state(self) -> dict[str, Any]:
+        """torch's Adam state (moments by parameter index) in the named layout."""
+        params = self.parameters()
+        saved = optimizer_state_to_numpy(self.optimizer)["state"]
+        if not saved:  # never stepped
+            zeros = {k: np.zeros_like(v) for k, v in params.items()}
+            return ppo_common.adam_state(0, zeros, zeros)
+        names = list(params)
+        return ppo_common.adam_state(int(np.asarray(saved["0"]["step"])),
+                                     {k: saved[str(i)]["exp_avg"] for i, k in enumerate(names)},
+                                     {k: saved[str(i)]["exp_avg_sq"] for i, k in enumerate(names)})
+
+    def _load_adam_state(self, named: Mapping[str, Any]) -> None:
         current = optimizer_state_to_numpy(self.optimizer)
-        return {"state": {str(i): {"step": np.array(float(step), np.float32),
-                                   "exp_avg": np.asarray(named["exp_avg"][k], np.float32),
-                                   "exp_avg_sq": np.asarray(named["exp_avg_sq"][k], np.float32)}
-                          for i, k in enumerate(names)},
-                "param_groups": current["param_groups"]}
+        step = int(named["step"])
+        indexed = {} if step == 0 else {
+            str(i): {"step": np.array(float(step), np.float32), "exp_avg": named["exp_avg"][k],
+                     "exp_avg_sq": named["exp_avg_sq"][k]} for i, k in enumerate(self.parameters())}
+        optimizer_state_from_numpy(self.optimizer, {"state": indexed, "param_groups": current["param_groups"]})
+        for group in self.optimizer.param_groups:
+            group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
 
 
-def _check_finite(view: View) -> None:
-    """Refuse non-finite inputs before anything changes, naming the field (NaN would spread silently)."""
-    for name in ("obs", "rewards", "next_obs"):
-        if not np.all(np.isfinite(getattr(view, name))):
-            raise FloatingPointError(f"view.{name} contains NaN or inf; ppo-torch refuses to update on it")
-    for name in ("advantages", "returns"):
-        if name in view.extras and not np.all(np.isfinite(view.extras[name])):
-            raise FloatingPointError(f"view.extras[{name!r}] contains NaN or inf; ppo-torch refuses to update on it")
+class _Hyper(NamedTuple):
+    """The loss's hyperparameters, read from the config once (a minibatch step takes about a millisecond)."""
+
+    clip: float
+    ent_coef: float
+    vf_coef: float
+    max_grad_norm: float
+    clip_vloss: bool
+    minibatch_adv_norm: bool

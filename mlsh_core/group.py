@@ -40,13 +40,15 @@ class Group:
     def __init__(self, index: int, tasks: TaskDistribution, make_master: MasterFactory, *, envs: int,
                  steps_per_iteration: int, macro_duration: int, warmup: int, joint: int, first_warmup: int,
                  random_choice_prob: float, switch_mode: str, gamma: float, lam: float, seed: int,
-                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None) -> None:
+                 new_tasks: bool = True, next_task: Callable[[], Task] | None = None,
+                 sub_env_return: bool = False) -> None:
         self.index, self.tasks, self.make_master = index, tasks, make_master
         self.macro_duration = macro_duration
         self.steps = -(-steps_per_iteration // envs)  # vector steps per iteration, ceil(D / E)
         self.warmup, self.joint = warmup, joint
         self.random_choice_prob, self.switch_mode, self.gamma, self.lam = random_choice_prob, switch_mode, gamma, lam
         self.new_tasks = new_tasks
+        self.sub_env_return = sub_env_return  # the sub-policies' learner reads extras["env_return"]
         self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
         self.env = tasks.make_vec(envs)
@@ -88,7 +90,7 @@ class Group:
             raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
                                      f"on task {self.task!r}")
         master_metrics = self.master.update(master_view(rollout))
-        views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam)
+        views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam, env_return=self.sub_env_return)
                  if phase == schedule.JOINT else [])
         rets = rollout.episode_returns
         result = GroupResult(group=self.index, task=self.task, task_count=self.task_count, phase=phase,

@@ -33,6 +33,12 @@ class LearnerSpec:
     description: str = ""
     option_help: Mapping[str, str] = field(default_factory=dict)  # option -> its meaning (mlsh list --options)
     learns: bool = True  # False: a fixed rule (a baseline) with no parameters, whose update returns no losses
+    # What it exchanges with the core beyond the basic View: the per-row extras its ``act`` returns
+    # ("value": V(obs)), and the extras the core computes that its ``update`` reads from a sub-policy
+    # view ("advantages": the advantages and returns of --switch-mode across; "env_return"). The core
+    # computes only what is declared, and refuses a run that needs what a learner does not declare.
+    act_extras: tuple[str, ...] = ()
+    view_extras: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -136,3 +142,22 @@ def check_learner_fits(learner_cls: type[Learner], role: str, action_space: gym.
         raise ValueError(f"learner {spec.name!r} cannot act in {action_space} as the {role} "
                          f"(it supports action spaces: {valid})")
 
+
+
+VIEW_EXTRAS = ("advantages", "env_return")  # what the core can compute into a sub-policy view
+
+
+def check_switch_mode(sub_cls: type[Learner], switch_mode: str) -> None:
+    """``--switch-mode across`` runs GAE over the whole rollout on the sub-policies' ``value`` extras and
+    hands the advantages to the sub-policies: both ends must be declared (before training, not at the
+    first joint iteration)."""
+    spec = sub_cls.spec
+    if switch_mode != "across":
+        return
+    if "value" not in spec.act_extras:
+        raise ValueError(f"--switch-mode across needs the sub-policy learner to return a 'value' extra from act; "
+                         f"{spec.name!r} does not (LearnerSpec.act_extras={spec.act_extras}); use --switch-mode "
+                         "truncate")
+    if "advantages" not in spec.view_extras:
+        raise ValueError(f"--switch-mode across hands advantages to the sub-policies, but {spec.name!r} does not "
+                         f"use them (LearnerSpec.view_extras={spec.view_extras}); use --switch-mode truncate")

@@ -22,7 +22,7 @@ import numpy as np
 
 from mlsh_core import checkpoint, registry, schedule
 from mlsh_core.group import Group, GroupResult
-from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
+from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
@@ -106,6 +106,7 @@ class MetaTrainer:
         self.master_space = gym.spaces.Discrete(cfg.num_subs)
         check_learner_fits(self.master_cls, "master", self.master_space)
         check_learner_fits(self.sub_cls, "sub", self.act_space)
+        check_switch_mode(self.sub_cls, cfg.switch_mode)
         check_same_spaces(self.tasks, np.random.default_rng(cfg.seed))
         # one seed sequence for the whole run: groups and sub-policies get independent streams
         root = np.random.SeedSequence(cfg.seed)
@@ -119,7 +120,8 @@ class MetaTrainer:
                   macro_duration=cfg.macro_duration, warmup=cfg.warmup, joint=cfg.joint,
                   first_warmup=cfg.warmup + offsets[g], random_choice_prob=cfg.random_choice_prob,
                   switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
-                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler)
+                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler,
+                  sub_env_return="env_return" in self.sub_cls.spec.view_extras)
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
         self.env_steps = 0

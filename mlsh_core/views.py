@@ -114,14 +114,14 @@ def rollout_advantages(rollout: Rollout, gamma: float, lam: float) -> tuple[np.n
 
 
 def sub_policy_views(rollout: Rollout, switch_mode: str = "truncate", gamma: float = 0.99,
-                     lam: float = 0.95) -> list[View]:
+                     lam: float = 0.98, env_return: bool = False) -> list[View]:
     """Per-step transitions split by the sub-policy that was active; each sees only its own slices.
 
     ``switch_mode="truncate"``: a switch to another sub-policy ends the segment (bootstrap from the
     sub-policy's own value of the next observation). ``"across"``: advantages and returns are
     computed over the whole rollout before the split (the original's behaviour) and handed over in
-    ``extras``; ``gamma``/``lam`` are used only then. ``extras["env_return"]`` is every row's env's
-    total reward over the rollout (all sub-policies together).
+    ``extras``; ``gamma``/``lam`` are used only then. With ``env_return``, ``extras["env_return"]`` is
+    every row's env's total reward over the rollout (all sub-policies together).
     """
     if switch_mode not in SWITCH_MODES:
         raise ValueError(f"switch_mode must be one of {SWITCH_MODES}, got {switch_mode!r}")
@@ -130,9 +130,9 @@ def sub_policy_views(rollout: Rollout, switch_mode: str = "truncate", gamma: flo
     next_choice = np.vstack([choice[1:], np.full((1, E), -1)])
     ends = rollout.terminated | rollout.truncated | (next_choice != choice)
     extras = dict(rollout.sub_extras)
-    # each row's env's whole return over this rollout, whoever acted: a population learner may score
-    # its members by it instead of by its own segments (es, fitness="episode")
-    extras["env_return"] = np.broadcast_to(rollout.rewards.sum(axis=0, dtype=np.float64).astype(np.float32), (T, E))
+    if env_return:  # each row's env's whole return over this rollout, whoever acted: a population learner
+        # may score its members by it instead of by its own segments (es, fitness="episode")
+        extras["env_return"] = np.broadcast_to(rollout.rewards.sum(axis=0, dtype=np.float64).astype(np.float32), (T, E))
     if switch_mode == "across":
         extras["advantages"], extras["returns"] = rollout_advantages(rollout, gamma, lam)
     flat = {name: _env_major(getattr(rollout, name)) for name in ("obs", "actions", "rewards", "next_obs",

@@ -14,7 +14,8 @@ from mlsh_core.tasks import TaskDefaults, TaskDistribution
 class ScriptedLearner(Learner):
     """Acts by a fixed rule (a constant, or a function of env_ids) and records what it is given."""
 
-    spec = LearnerSpec("scripted", ("master", "sub"), (gym.spaces.Discrete, gym.spaces.Box))
+    spec = LearnerSpec("scripted", ("master", "sub"), (gym.spaces.Discrete, gym.spaces.Box), act_extras=("value",),
+                       view_extras=("advantages", "env_return"))
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:

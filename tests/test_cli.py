@@ -70,6 +70,8 @@ def test_list_shows_learners_and_tasks():
     (["--task", "moving_bandits", "--rollout-steps", "0"], "rollout_steps must be a positive integer"),
     (["--task", "moving_bandits", "--master-opt", "nonsense=1"], "unknown option"),
     (["--task", "moving_bandits", "--master-opt", "novalue"], "KEY=VALUE"),
+    (["--task", "moving_bandits", "--sub", "es", "--switch-mode", "across"], "needs the sub-policy learner to return"),
+    (["--task", "moving_bandits", "--sub", "dqn", "--switch-mode", "across"], "'dqn' does not use them"),
 ])
 def test_bad_input_exits_2_naming_the_problem(args, message):
     res = mlsh(*args, "--total-steps", "1")

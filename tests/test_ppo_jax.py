@@ -90,15 +90,6 @@ def test_registered_and_fits_both_roles_and_spaces():
         check_learner_fits(PPOJax, "sub", gym.spaces.MultiBinary(3))
 
 
-@pytest.mark.torch
-def test_same_config_keys_and_defaults_as_ppo_torch():
-    torch_or_skip()
-    from mlsh_learners.ppo_torch import PPOTorch
-
-    for role in ("master", "sub"):
-        assert PPOJax.default_config(role) == PPOTorch.default_config(role)
-
-
 def test_bad_config_and_spaces_raise():
     with pytest.raises(ValueError, match="unknown option"):
         make(config={"learning_rate": 1e-3})
@@ -221,16 +212,19 @@ def test_ppo_jax_state_resumes_in_ppo_torch(tmp_path):
 def test_view_sizes_of_one_bucket_compile_once():
     learner = make()  # the default master: shares the compiled functions with the equality test's
     learner.update(random_view(learner, 300))
-    counts = dict(ppo_jax.TRACES)
+    def compiled():  # how many shapes each jitted function has compiled for
+        return {name: getattr(ppo_jax, name)._cache_size() for name in ("_update", "_evaluate", "_act_forward")}
+
+    counts = compiled()
     learner.update(random_view(learner, 290, seed=2))  # 290 and 300 rows (5 minibatches of 58-60): one bucket
     obs = np.zeros((170, 6), np.float32)  # above _NUMPY_MAX_ROWS: the jitted act
     learner.act(obs[:150], np.arange(150), True)
-    counts_act = dict(ppo_jax.TRACES)
+    counts_act = compiled()
     learner.act(obs[:160], np.arange(160), True)  # 150 and 160 rows: both padded to 160
-    assert dict(ppo_jax.TRACES) == counts_act
-    assert {k: counts_act[k] for k in ("update", "evaluate")} == {k: counts[k] for k in ("update", "evaluate")}
+    assert compiled() == counts_act
+    assert {k: counts_act[k] for k in ("_update", "_evaluate")} == {k: counts[k] for k in ("_update", "_evaluate")}
     learner.act(obs, np.arange(170), True)  # another bucket (176): one more compile
-    assert ppo_jax.TRACES["act"] == counts_act["act"] + 1
+    assert compiled()["_act_forward"] == counts_act["_act_forward"] + 1
 
 
 def test_state_round_trip_resumes_exactly_box(tmp_path):

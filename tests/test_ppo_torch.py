@@ -273,7 +273,9 @@ def test_gae_runs_on_recomputed_values_after_the_normaliser_update(monkeypatch) 
         seen.update(values=values, next_values=next_values, gamma=gamma, lam=lam)
         return gae(rewards, values, next_values, terminated, ends, gamma, lam)
 
-    monkeypatch.setattr(ppo_module, "gae", spy)
+    from mlsh_learners import ppo_common
+
+    monkeypatch.setattr(ppo_common, "gae", spy)
     probe = make()  # same seed: same weights; its normaliser updated the way update() must do it first
     probe.obs_rms.update(view.obs)
     _, values = torch_forward(probe, view.obs)
@@ -452,10 +454,10 @@ def test_update_equals_the_plain_torch_formulation(monkeypatch, action_space: gy
         reference = [plain.update(view) for _ in range(2)]
     assert stats == reference
     assert_same_arrays(fast.parameters(), plain.parameters())
-    sa, sb = fast.state()["optimizer"]["state"], plain.state()["optimizer"]["state"]
-    for i in sa:
-        for k in sa[i]:
-            np.testing.assert_array_equal(sa[i][k], sb[i][k])
+    sa, sb = fast.state()["optimizer"], plain.state()["optimizer"]
+    assert sa["step"] == sb["step"] > 0
+    for moment in ("exp_avg", "exp_avg_sq"):
+        assert_same_arrays(sa[moment], sb[moment])
 
 
 # ---------------------------------------------------------------------------------------------- learning sanity

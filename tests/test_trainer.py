@@ -20,7 +20,7 @@ def _cfg(**kw):
     return RunConfig(**{**base, **kw})
 
 
-def test_sub_updates_mix_the_joint_groups_and_stagger_keeps_phi_busy():
+def test_stagger_puts_one_group_at_a_time_in_its_joint_phase_and_keeps_phi_busy():
     t = MetaTrainer(_cfg())
     updates_per_iteration = []
     for _ in range(9):
@@ -37,14 +37,50 @@ def test_sub_updates_mix_the_joint_groups_and_stagger_keeps_phi_busy():
     t.close()
 
 
-def test_without_stagger_all_groups_join_together_and_views_are_concatenated():
+def test_one_phi_update_mixes_the_joint_groups_tasks():
     t = MetaTrainer(_cfg(stagger=False))
     for _ in range(3):
         results, _ = t.step()
     assert all(r.phase == "joint" for r in results)
-    total = sum(len(s.views[-1]) for s in t.subs if s.views)
-    assert total == 3 * 12  # every step of every joint group, once
+    views = [s.views[-1] for s in t.subs if s.views]
+    assert sum(len(v) for v in views) == 3 * 12  # every step of every joint group, once
+    env_ids = np.concatenate([v.env_ids for v in views])
+    assert set((env_ids // 2).tolist()) == {0, 1, 2}  # one update holds all three groups' experience
+    tasks = np.concatenate([v.obs[:, 1] for v in views])  # CountEnv observes its task
+    assert set(tasks.tolist()) == {float(r.task) for r in results} and len({r.task for r in results}) > 1
     t.close()
+
+
+def test_switch_mode_across_needs_declared_values_and_advantages(monkeypatch):
+    """Refused before training: a sub-policy learner that returns no value, or that ignores the advantages."""
+    import gymnasium as gym
+
+    for name, act_extras, view_extras, message in (("novalue", (), ("advantages",), "'value' extra"),
+                                                   ("noadv", ("value",), (), "does not use them")):
+        cls = type(name, (ScriptedLearner,), {"spec": ScriptedLearner.spec.__class__(
+            name, ("sub",), (gym.spaces.Discrete,), act_extras=act_extras, view_extras=view_extras)})
+        monkeypatch.setattr(f"conftest.{name}", cls, raising=False)
+        monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], name, f"conftest:{name}")
+        registry.available.cache_clear()
+        MetaTrainer(_cfg(sub=name)).close()  # truncate: fine
+        with pytest.raises(ValueError, match=message):
+            MetaTrainer(_cfg(sub=name, switch_mode="across"))
+
+
+def test_env_return_is_computed_only_for_a_learner_that_reads_it(monkeypatch):
+    import gymnasium as gym
+
+    cls = type("plain", (ScriptedLearner,), {"spec": ScriptedLearner.spec.__class__(
+        "plain", ("master", "sub"), (gym.spaces.Discrete,), act_extras=("value",))})
+    monkeypatch.setattr("conftest.plain", cls, raising=False)
+    monkeypatch.setitem(registry.BUILTIN["mlsh.learners"], "plain", "conftest:plain")
+    registry.available.cache_clear()
+    for sub, expected in (("plain", False), ("scripted", True)):
+        t = MetaTrainer(_cfg(sub=sub, stagger=False))
+        for _ in range(3):
+            t.step()
+        assert all(("env_return" in s.views[-1].extras) == expected for s in t.subs if s.views)
+        t.close()
 
 
 def test_bad_settings_name_the_setting():
@@ -56,7 +92,7 @@ def test_bad_settings_name_the_setting():
     registry.BUILTIN["mlsh.learners"]["no-backend"] = "no_such_backend.learner:Learner"
     registry.available.cache_clear()
     try:
-        with pytest.raises(registry.UnknownNameError, match="'no-backend' .* cannot be imported.*extra installed"):
+        with pytest.raises(registry.UnknownNameError, match="'no-backend' .* cannot be imported.*is its package installed"):
             MetaTrainer(_cfg(master="no-backend"))
     finally:
         del registry.BUILTIN["mlsh.learners"]["no-backend"]

@@ -11,7 +11,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-__all__ = ["NumpyLayers", "RunningMeanStd", "policy_head_gain", "categorical_sample_numpy", "derive_seeds", "diag_gaussian_sample_numpy",
+__all__ = ["NumpyLayers", "RunningMeanStd", "policy_head_gain", "categorical_sample_numpy", "derive_seeds",
+           "diag_gaussian_sample_numpy",
            "numpy_mlp_forward", "stack_mlps_numpy"]
 
 NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear

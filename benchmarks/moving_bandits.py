@@ -120,9 +120,9 @@ def main() -> None:
     a = p.parse_args()
     from mlsh_core.cli import key_values
 
-    opts = dict(task="moving_bandits", master=a.master, sub=a.sub, total_steps=a.total_steps, warmup=a.warmup, groups=a.groups,
-                stagger=not a.no_stagger, random_choice_prob=a.random_choice_prob, master_opts=key_values(a.master_opt, "--master-opt"),
-                sub_opts=key_values(a.sub_opt, "--sub-opt"))
+    opts = dict(task="moving_bandits", master=a.master, sub=a.sub, total_steps=a.total_steps, warmup=a.warmup,
+                groups=a.groups, stagger=not a.no_stagger, random_choice_prob=a.random_choice_prob,
+                master_opts=key_values(a.master_opt, "--master-opt"), sub_opts=key_values(a.sub_opt, "--sub-opt"))
     with mp.get_context("spawn").Pool(a.jobs) as pool:
         rows = pool.map(run_seed, [(s, opts, not a.skip_baselines) for s in a.seeds])
         pool.close()  # let the workers exit on their own (terminate() at the end of `with` broke their pipes)

@@ -38,8 +38,7 @@ def make_view(learner, obs_dim: int, n: int = ROWS) -> View:
     ends = np.zeros(n, bool)
     ends[49::50] = ends[-1] = True
     return View(obs=obs, actions=actions, rewards=rng.random(n).astype(np.float32), next_obs=np.roll(obs, -1, 0),
-                terminated=np.zeros(n, bool), ends=ends, durations=np.ones(n, np.int64), env_ids=np.zeros(n, np.int64),
-                master_actions=np.zeros(n, np.int64))
+                terminated=np.zeros(n, bool), ends=ends, durations=np.ones(n, np.int64), env_ids=np.zeros(n, np.int64))
 
 
 def median_time(fn, repeats: int) -> float:
@@ -64,8 +63,8 @@ def main() -> None:
 
     from mlsh_learners.ppo_jax import PPOJax, _act_forward, _pad
     from mlsh_learners.ppo_torch import PPOTorch
-    from mlsh_backends.jax import bucket
 
+    from mlsh_backends.jax import bucket
     torch.set_num_threads(1)
     print(f"one update of {ROWS} rows, {CONFIG['epochs']} epochs, minibatch {CONFIG['minibatch_size']}, "
           f"hidden {CONFIG['hidden_sizes']}; median of {a.repeats} after a warm-up (seconds)")

@@ -77,7 +77,8 @@ class DQN(Learner):
           target network.
         - ``eps_start``/``eps_final``/``exploration_updates``: linear decay over that many update calls
           (0: a quarter of the warmup W, rounded up: 5 on Four Rooms), then ``eps_final``. A fresh master
-          is scored by its return over its whole life on the task, so it must stop exploring early. Acting with ``training=False`` (experience that
+          is scored by its return over its whole life on the task, so it must stop exploring early. Acting with
+          ``training=False`` (experience that
           no update will see) uses ``eps_final``: exploring there would only cost return.
         - ``buffer_size``: rows kept (oldest overwritten). A master's whole life on Four Rooms is
           50 x 80 = 4000 macro transitions, so its default buffer never overflows.

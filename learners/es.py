@@ -7,7 +7,8 @@ decay), state.
 
 How the population maps onto the rollout: the context says how many env ids may call ``act``
 (G*E for a sub-policy). Env id ``e`` acts with member ``m = e // envs_per_member`` (default 1:
-every env its own member), ``(pair = m // 2, sign = +1 if m is even else -1)``, i.e. with parameters ``mean + sign * noise_std * eps[pair]``. Env ids of a group are
+every env its own member), ``(pair = m // 2, sign = +1 if m is even else -1)``, i.e. with parameters
+``mean + sign * noise_std * eps[pair]``. Env ids of a group are
 consecutive, so with an even E both members of a pair run in the same group, on the same task and
 under the same master: the difference of their fitnesses cancels how easy that task is. Rows acted
 with ``training=False`` (groups in their warmup, evaluation) use the mean: that experience never
@@ -158,7 +159,8 @@ class ES(Learner):
         last = len(self._shapes) - 1
         for i, ((n_in, n_out), off) in enumerate(self._shapes):
             w = self._rng.standard_normal((n_in, n_out))
-            w *= (float(self.config["output_init_scale"]) if i == last else 1.0) / np.sqrt((w ** 2).sum(0, keepdims=True))
+            scale = float(self.config["output_init_scale"]) if i == last else 1.0
+            w *= scale / np.sqrt((w ** 2).sum(0, keepdims=True))
             theta[off:off + n_in * n_out] = w.reshape(-1)
         return theta
 
@@ -289,7 +291,8 @@ class ES(Learner):
     def state(self) -> dict[str, Any]:
         """Mean, Adam moments and count, the RNG, and the seed of the current generation's noise."""
         return {"mean": self.mean.copy(), "adam_m": self._m.copy(), "adam_v": self._v.copy(), "adam_t": self._t,
-                "rng": self._rng.bit_generator.state, "act_rng": self._act_rng.bit_generator.state, "generation_seed": self._gen_seed,
+                "rng": self._rng.bit_generator.state, "act_rng": self._act_rng.bit_generator.state,
+                "generation_seed": self._gen_seed,
                 "num_pairs": self.num_pairs}
 
     def load_state(self, state: Mapping[str, Any]) -> None:

@@ -1,8 +1,8 @@
 """PPO in PyTorch (clipped surrogate, GAE, clipped value loss) for either level of the hierarchy.
 
 Reads top to bottom like CleanRL's ppo.py: config, network, act, update, state. The paper trains the
-master and the sub-policies with PPO; the defaults follow the paper and the original code
-(REFERENCE.md), with the paper's 2x64 networks and sub-policy learning rate 3e-4.
+master and the sub-policies with PPO; the defaults follow the paper and the original code, with the
+paper's 2x64 networks and sub-policy learning rate 3e-4 (``ppo_common.default_config``).
 
 Acting runs on a numpy mirror of the weights (refreshed after every update and load): the core
 calls ``act`` on a few rows every env step, where numpy is ~5x cheaper than a torch call. Training
@@ -81,7 +81,8 @@ class PPOTorch(Learner):
 
         init = make_generator(init_seed)
         hidden = [int(h) for h in cfg["hidden_sizes"]]
-        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=policy_head_gain(cfg["policy_init_gain"], context.role, action_space),
+        head_gain = policy_head_gain(cfg["policy_init_gain"], context.role, action_space)
+        self.policy = mlp([self._obs_dim, *hidden, num_outputs], out_gain=head_gain,
                           generator=init)
         self.value = mlp([self._obs_dim, *hidden, 1], out_gain=1.0, generator=init)
         # the update calls the networks functionally on these live parameters (no nn.Module call overhead)

@@ -64,7 +64,7 @@ def save(path: str | os.PathLike, state: dict[str, Any]) -> None:
         with os.fdopen(fd, "wb") as f:
             with zipfile.ZipFile(f, "w", compression=zipfile.ZIP_STORED) as zf:
                 zf.writestr("meta.json", meta)
-                for i, (key, value) in enumerate(arrays.items()):
+                for i, value in enumerate(arrays.values()):
                     buf = io.BytesIO()
                     np.save(buf, np.ascontiguousarray(value), allow_pickle=False)
                     zf.writestr(f"arrays/{i}.npy", buf.getvalue())

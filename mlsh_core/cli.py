@@ -261,7 +261,7 @@ def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError(f"--resume continues a run with its own settings; --config {given['config']} sets "
                          + ", ".join(fixed))
     if fixed:
-        raise UsageError(f"--resume continues a run with its own settings; only --total-steps may change, got "
+        raise UsageError("--resume continues a run with its own settings; only --total-steps may change, got "
                          + ", ".join("--" + name.replace("_", "-") for name in fixed))
     return {"total_steps": given["total_steps"]} if "total_steps" in given else {}
 

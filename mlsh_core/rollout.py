@@ -29,7 +29,6 @@ class Rollout:
     truncated: np.ndarray  # (T, E) bool: time limit (not the rollout's end)
     sub_choice: np.ndarray  # (T, E) int: the sub-policy that acted
     macro_start: np.ndarray  # (T, E) bool: the master chose at this step
-    master_random: np.ndarray  # (T, E) bool: the choice was replaced by a uniformly random one
     env_ids: np.ndarray  # (E,) int
     num_subs: int
     sub_extras: dict[str, np.ndarray] = field(default_factory=dict)  # (T, E, ...) from the acting sub
@@ -97,108 +96,130 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
     Each group's own randomness (resets, random choices) comes from its own RNG, so a group's rollout
     depends on the others only through the sub-policies' shared RNG streams.
     """
+    _check_autoreset(jobs)
+    b = _Batch(jobs, steps, len(subs))
+    N = macro_duration
+    calls: list[tuple[int, bool, np.ndarray]] = []  # (k, training, rows): changes only when a master acts
+    for t in range(steps):
+        need = b.macro_pos == 0
+        if need.any():
+            _master_choices(b, need, t)
+            calls = [(k, flag, rows) for k in range(b.K) for flag in (False, True)
+                     if (rows := np.flatnonzero((b.choice == k) & (b.train_rows == flag))).size]
+        for k, flag, rows in calls:
+            a, extras = subs[k].act(b.obs[rows], b.env_ids[rows], flag)
+            b.actions[rows] = np.asarray(a).reshape(b.act_rows_shape)
+            _assign(b.sub_extras, extras, t, rows, (b.T, b.E))
+        b.obs_buf[t], b.act_buf[t], b.choice_buf[t], b.start_buf[t] = b.obs, b.actions, b.choice, need
+        _step_envs(b, t)
+        b.macro_pos[b.macro_pos >= N] = 0
+        if b.boot is not None:
+            cut = (b.truncated & ~b.terminated if t < steps - 1 else ~b.terminated) & b.boot_rows
+            _bootstrap(b.boot, subs, b.choice, b.next_obs_buf[t], b.env_ids, cut, t)
+    return [_group_rollout(b, job, sl) for job, sl in zip(jobs, b.slices)]
+
+
+def _check_autoreset(jobs: Sequence[RolloutJob]) -> None:
     for job in jobs:
         mode = job.env.metadata.get("autoreset_mode")
         if mode not in (gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.SAME_STEP.value):
             raise ValueError(f"the rollout needs a vector env with autoreset_mode=SAME_STEP, got {mode!r}; build "
                              "it with TaskDistribution.make_vec or gym.make_vec(..., vector_kwargs={'autoreset_mode':"
                              " gymnasium.vector.AutoresetMode.SAME_STEP})")
-    sizes = [job.env.num_envs for job in jobs]
-    bounds = np.concatenate([[0], np.cumsum(sizes)])
-    slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-    E, T, K, N = int(bounds[-1]), steps, len(subs), macro_duration
-    first = jobs[0].env
-    obs_shape, act_space = first.single_observation_space.shape, first.single_action_space
-    obs = np.zeros((E,) + obs_shape, dtype=np.float32)
-    for job, sl in zip(jobs, slices):
-        obs[sl], _ = job.env.reset(seed=int(job.rng.integers(2**31)), options={"task": job.task})
-    env_ids = np.concatenate([np.asarray(job.env_ids) for job in jobs])
-    train_rows = np.concatenate([np.full(n, job.train_subs) for job, n in zip(jobs, sizes)])
-    boot_rows = np.concatenate([np.full(n, job.bootstrap_sub_values) for job, n in zip(jobs, sizes)])
 
-    obs_buf = np.zeros((T, E) + obs_shape, dtype=np.float32)
-    next_obs_buf = np.zeros_like(obs_buf)
-    act_buf = np.zeros((T, E) + act_space.shape, dtype=act_space.dtype)
-    rew_buf = np.zeros((T, E), dtype=np.float32)
-    term_buf = np.zeros((T, E), dtype=bool)
-    trunc_buf = np.zeros((T, E), dtype=bool)
-    choice_buf = np.zeros((T, E), dtype=np.int64)
-    start_buf = np.zeros((T, E), dtype=bool)
-    random_buf = np.zeros((T, E), dtype=bool)
-    sub_extras: dict[str, np.ndarray] = {}
-    master_extras: dict[str, np.ndarray] = {}
-    boot = np.full((T, E), np.nan, dtype=np.float32) if boot_rows.any() else None
 
-    macro_pos = np.zeros(E, dtype=np.int64)
-    choice = np.zeros(E, dtype=np.int64)
-    ep_return = np.zeros(E, dtype=np.float64)
-    ep_len = np.zeros(E, dtype=np.int64)
-    episodes: list[tuple[int, float, int]] = []  # (row, return, length)
-    actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
-    reward = np.zeros(E, dtype=np.float32)
-    terminated, truncated = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
+class _Batch:
+    """All groups' envs side by side (E rows in all, group g at ``slices[g]``): the running state of the
+    hierarchy (observations, macro clocks, choices, episode sums) and the (T, E) records. Building it
+    resets every env on its group's task, seeded from the group's RNG."""
+
+    def __init__(self, jobs: Sequence[RolloutJob], steps: int, num_subs: int) -> None:
+        self.jobs = jobs
+        sizes = [job.env.num_envs for job in jobs]
+        bounds = np.concatenate([[0], np.cumsum(sizes)])
+        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        E, T = int(bounds[-1]), steps
+        self.E, self.T, self.K = E, T, num_subs
+        first = jobs[0].env
+        obs_shape, act_space = first.single_observation_space.shape, first.single_action_space
+        self.obs = np.zeros((E,) + obs_shape, dtype=np.float32)
+        for job, sl in zip(jobs, self.slices):
+            self.obs[sl], _ = job.env.reset(seed=int(job.rng.integers(2**31)), options={"task": job.task})
+        self.env_ids = np.concatenate([np.asarray(job.env_ids) for job in jobs])
+        self.train_rows = np.concatenate([np.full(n, job.train_subs) for job, n in zip(jobs, sizes)])
+        self.boot_rows = np.concatenate([np.full(n, job.bootstrap_sub_values) for job, n in zip(jobs, sizes)])
+
+        self.obs_buf = np.zeros((T, E) + obs_shape, dtype=np.float32)
+        self.next_obs_buf = np.zeros_like(self.obs_buf)
+        self.act_buf = np.zeros((T, E) + act_space.shape, dtype=act_space.dtype)
+        self.rew_buf = np.zeros((T, E), dtype=np.float32)
+        self.term_buf = np.zeros((T, E), dtype=bool)
+        self.trunc_buf = np.zeros((T, E), dtype=bool)
+        self.choice_buf = np.zeros((T, E), dtype=np.int64)
+        self.start_buf = np.zeros((T, E), dtype=bool)
+        self.sub_extras: dict[str, np.ndarray] = {}
+        self.master_extras: dict[str, np.ndarray] = {}
+        self.boot = np.full((T, E), np.nan, dtype=np.float32) if self.boot_rows.any() else None
+
+        self.macro_pos = np.zeros(E, dtype=np.int64)
+        self.choice = np.zeros(E, dtype=np.int64)
+        self.ep_return = np.zeros(E, dtype=np.float64)
+        self.ep_len = np.zeros(E, dtype=np.int64)
+        self.episodes: list[tuple[int, float, int]] = []  # (row, return, length)
+        self.actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
+        self.act_rows_shape = (-1,) + act_space.shape
+        self.reward = np.zeros(E, dtype=np.float32)
+        self.terminated, self.truncated = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
+
+
+def _master_choices(b: _Batch, need: np.ndarray, t: int) -> None:
+    """Each group's master picks a sub-policy for its envs at a macro boundary; some picks are replaced."""
+    for job, sl in zip(b.jobs, b.slices):
+        rows = np.flatnonzero(need[sl]) + sl.start
+        if not rows.size:
+            continue
+        picked, extras = job.master.act(b.obs[rows], b.env_ids[rows], job.train_master)
+        picked = np.asarray(picked, dtype=np.int64).reshape(-1)
+        swap = job.rng.random(picked.shape[0]) < job.random_choice_prob
+        b.choice[rows] = np.where(swap, job.rng.integers(b.K, size=picked.shape[0]), picked)
+        _assign(b.master_extras, extras, t, rows, (b.T, b.E))
+
+
+def _step_envs(b: _Batch, t: int) -> None:
+    """Step every group's env and record step t; where an episode ended, its successor is the final
+    observation (the env has already reset), its return is recorded and its macro clock restarts."""
     final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
+    for job, sl in zip(b.jobs, b.slices):
+        o, r, te, tr, info = job.env.step(b.actions[sl])
+        b.obs[sl], b.reward[sl], b.terminated[sl], b.truncated[sl] = o, r, te, tr
+        d = te | tr
+        if d.any():
+            final_obs.append((sl, d, np.stack(info["final_obs"][d])))
+    b.next_obs_buf[t], b.rew_buf[t], b.term_buf[t], b.trunc_buf[t] = b.obs, b.reward, b.terminated, b.truncated
+    b.ep_return += b.reward
+    b.ep_len += 1
+    b.macro_pos += 1
+    if final_obs:
+        done = b.terminated | b.truncated
+        for sl, d, final in final_obs:
+            b.next_obs_buf[t, sl][d] = final
+        for e in np.flatnonzero(done):
+            b.episodes.append((int(e), float(b.ep_return[e]), int(b.ep_len[e])))
+        b.ep_return[done], b.ep_len[done] = 0.0, 0
+        b.macro_pos[done] = 0
 
-    act_rows_shape = (-1,) + act_space.shape
-    calls: list[tuple[int, bool, np.ndarray]] = []  # (k, training, rows): changes only when a master acts
-    for t in range(T):
-        need = macro_pos == 0
-        if need.any():
-            for job, sl in zip(jobs, slices):
-                rows = np.flatnonzero(need[sl]) + sl.start
-                if not rows.size:
-                    continue
-                picked, extras = job.master.act(obs[rows], env_ids[rows], job.train_master)
-                picked = np.asarray(picked, dtype=np.int64).reshape(-1)
-                swap = job.rng.random(picked.shape[0]) < job.random_choice_prob
-                picked = np.where(swap, job.rng.integers(K, size=picked.shape[0]), picked)
-                choice[rows] = picked
-                random_buf[t, rows] = swap
-                _assign(master_extras, extras, t, rows, (T, E))
-            calls = [(k, flag, rows) for k in range(K) for flag in (False, True)
-                     if (rows := np.flatnonzero((choice == k) & (train_rows == flag))).size]
-        for k, flag, rows in calls:
-            a, extras = subs[k].act(obs[rows], env_ids[rows], flag)
-            actions[rows] = np.asarray(a).reshape(act_rows_shape)
-            _assign(sub_extras, extras, t, rows, (T, E))
-        obs_buf[t], act_buf[t], choice_buf[t], start_buf[t] = obs, actions, choice, need
-        final_obs.clear()
-        for job, sl in zip(jobs, slices):
-            o, r, te, tr, info = job.env.step(actions[sl])
-            obs[sl], reward[sl], terminated[sl], truncated[sl] = o, r, te, tr
-            d = te | tr
-            if d.any():
-                final_obs.append((sl, d, np.stack(info["final_obs"][d])))
-        # the successor is the new observation except where an episode ended (there: its final one)
-        next_obs_buf[t], rew_buf[t], term_buf[t], trunc_buf[t] = obs, reward, terminated, truncated
-        ep_return += reward
-        ep_len += 1
-        macro_pos += 1
-        if final_obs:
-            done = terminated | truncated
-            for sl, d, final in final_obs:
-                next_obs_buf[t, sl][d] = final
-            for e in np.flatnonzero(done):
-                episodes.append((int(e), float(ep_return[e]), int(ep_len[e])))
-            ep_return[done], ep_len[done] = 0.0, 0
-            macro_pos[done] = 0
-        macro_pos[macro_pos >= N] = 0
-        if boot is not None:
-            cut = (truncated & ~terminated if t < T - 1 else ~terminated) & boot_rows
-            _bootstrap(boot, subs, choice, next_obs_buf[t], env_ids, cut, t)
 
-    out = []
-    for job, sl in zip(jobs, slices):
-        mine = [(ret, length) for row, ret, length in episodes if sl.start <= row < sl.stop]
-        out.append(Rollout(
-            obs=obs_buf[:, sl], actions=act_buf[:, sl], rewards=rew_buf[:, sl], next_obs=next_obs_buf[:, sl],
-            terminated=term_buf[:, sl], truncated=trunc_buf[:, sl], sub_choice=choice_buf[:, sl],
-            macro_start=start_buf[:, sl], master_random=random_buf[:, sl], env_ids=np.asarray(job.env_ids),
-            num_subs=K, sub_extras={k: v[:, sl] for k, v in sub_extras.items()},
-            master_extras={k: v[:, sl] for k, v in master_extras.items()},
-            sub_bootstrap_values=None if not job.bootstrap_sub_values else boot[:, sl],
-            episode_returns=[r for r, _ in mine], episode_lengths=[n for _, n in mine]))
-    return out
+def _group_rollout(b: _Batch, job: RolloutJob, sl: slice) -> Rollout:
+    """One group's columns of the records."""
+    mine = [(ret, length) for row, ret, length in b.episodes if sl.start <= row < sl.stop]
+    return Rollout(
+        obs=b.obs_buf[:, sl], actions=b.act_buf[:, sl], rewards=b.rew_buf[:, sl], next_obs=b.next_obs_buf[:, sl],
+        terminated=b.term_buf[:, sl], truncated=b.trunc_buf[:, sl], sub_choice=b.choice_buf[:, sl],
+        macro_start=b.start_buf[:, sl], env_ids=np.asarray(job.env_ids), num_subs=b.K,
+        sub_extras={k: v[:, sl] for k, v in b.sub_extras.items()},
+        master_extras={k: v[:, sl] for k, v in b.master_extras.items()},
+        sub_bootstrap_values=None if not job.bootstrap_sub_values else b.boot[:, sl],
+        episode_returns=[r for r, _ in mine], episode_lengths=[n for _, n in mine])
 
 
 def _bootstrap(boot: np.ndarray, subs: Sequence[Learner], choice: np.ndarray, successor: np.ndarray,

@@ -135,7 +135,8 @@ class MetaTrainer:
                               warmup=c.warmup, joint=c.joint, rollout_steps=c.rollout_steps)
 
     def make_master(self, group: int, seed: int) -> Learner:
-        return self.master_cls(self.obs_space, self.master_space, self._context("master", group, self.cfg.envs_per_group),
+        context = self._context("master", group, self.cfg.envs_per_group)
+        return self.master_cls(self.obs_space, self.master_space, context,
                                self.cfg.master_opts, seed)
 
     def make_sub(self, k: int, seed: int) -> Learner:
@@ -171,7 +172,8 @@ class MetaTrainer:
 
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
-        spaces = {"observation": checkpoint.space_state(self.obs_space), "action": checkpoint.space_state(self.act_space)}
+        spaces = {"observation": checkpoint.space_state(self.obs_space),
+                  "action": checkpoint.space_state(self.act_space)}
         return {"config": self.cfg.to_json(), "iteration": self.iteration, "env_steps": self.env_steps,
                 "spaces": spaces if None not in spaces.values() else None,
                 "task_sampler": self.task_sampler.state(), "subs": [s.state() for s in self.subs],
@@ -282,7 +284,8 @@ def _check_finite(metrics: dict[str, float], who: str) -> None:
 def _tb_scalars(rows: list[dict[str, Any]], wall: float, steps: int) -> dict[str, float]:
     out: dict[str, float] = {"time/steps_per_second": steps / max(wall, 1e-9)}
     for phase in (schedule.WARMUP, schedule.JOINT):
-        rets = [r["episode_return_mean"] for r in rows if r["phase"] == phase and not math.isnan(r["episode_return_mean"])]
+        rets = [r["episode_return_mean"] for r in rows
+                if r["phase"] == phase and not math.isnan(r["episode_return_mean"])]
         if rets:
             out[f"return/{phase}"] = float(np.mean(rets))
     for key in {k for r in rows for k in r if "/" in k}:

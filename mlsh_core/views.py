@@ -27,8 +27,8 @@ class View:
     ends: np.ndarray  # (n,) bool: last row of a contiguous segment
     durations: np.ndarray  # (n,) int: env steps the transition spans (N, or fewer at an episode's end)
     env_ids: np.ndarray  # (n,) int
-    master_actions: np.ndarray  # (n,) int: the master's choice in force
-    extras: dict[str, np.ndarray] = field(default_factory=dict)  # act-time extras; "advantages"/"returns" if precomputed
+    # act-time extras, and what the core computed for this learner ("advantages"/"returns", "env_return")
+    extras: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.rewards.shape[0])
@@ -44,7 +44,7 @@ class View:
         cat = lambda name: np.concatenate([getattr(v, name) for v in views])  # noqa: E731
         return View(obs=cat("obs"), actions=cat("actions"), rewards=cat("rewards"), next_obs=cat("next_obs"),
                     terminated=cat("terminated"), ends=cat("ends"), durations=cat("durations"),
-                    env_ids=cat("env_ids"), master_actions=cat("master_actions"),
+                    env_ids=cat("env_ids"),
                     extras={k: np.concatenate([v.extras[k] for v in views]) for k in keys})
 
 
@@ -72,7 +72,6 @@ def master_view(rollout: Rollout) -> View:
         ends=done[last] | rollout_end,
         durations=(end - idx).astype(np.int64),
         env_ids=np.repeat(rollout.env_ids, T)[idx],
-        master_actions=_env_major(rollout.sub_choice)[idx],
         extras={k: _env_major(v)[idx] for k, v in rollout.master_extras.items()},
     )
 
@@ -146,5 +145,5 @@ def sub_policy_views(rollout: Rollout, switch_mode: str = "truncate", gamma: flo
         views.append(View(obs=flat["obs"][m], actions=flat["actions"][m], rewards=flat["rewards"][m],
                           next_obs=flat["next_obs"][m], terminated=flat["terminated"][m], ends=flat_ends[m],
                           durations=np.ones(int(m.sum()), dtype=np.int64), env_ids=env_ids[m],
-                          master_actions=flat_choice[m], extras={key: v[m] for key, v in flat_extras.items()}))
+                          extras={key: v[m] for key, v in flat_extras.items()}))
     return views

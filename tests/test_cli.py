@@ -29,7 +29,8 @@ def test_train_writes_metrics_checkpoint_plot_and_tensorboard(tmp_path):
     assert len(_rows(out / "eval.csv")) == 3 and "unseen moving_bandits tasks" in res.stdout
     rows = _rows(out / "metrics.csv")
     assert len(rows) == 6 * 2  # 2400 steps / (2 groups x 200) = 6 iterations, one row per group
-    assert {"iteration", "group", "task", "phase", "env_steps", "episode_return_mean", "master/policy_loss"} <= set(rows[0])
+    expected = {"iteration", "group", "task", "phase", "env_steps", "episode_return_mean", "master/policy_loss"}
+    assert expected <= set(rows[0])
     assert any(k.startswith("sub0/") for k in rows[-1])
     assert (out / "checkpoint.mlsh").is_file() and (out / "training.png").is_file()
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))

@@ -26,7 +26,7 @@ def view(obs, actions, rewards, next_obs, terminated, durations):
     return View(obs=np.asarray(obs, np.float32), actions=np.asarray(actions, np.int64),
                 rewards=np.asarray(rewards, np.float32), next_obs=np.asarray(next_obs, np.float32),
                 terminated=np.asarray(terminated, bool), ends=np.ones(n, bool), durations=np.asarray(durations),
-                env_ids=np.zeros(n, np.int64), master_actions=np.zeros(n, np.int64))
+                env_ids=np.zeros(n, np.int64))
 
 
 def test_dqn_refuses_box_actions_with_a_clear_error():

@@ -142,7 +142,8 @@ def test_native_vector_env_equals_gymnasium_sync_vector_env(env_id):
     actions = random_actions(env_id, steps, E, seed=1)
     native = gym.make_vec(env_id, num_envs=E)
     sync = gym.make_vec(env_id, num_envs=E, vectorization_mode="sync", vector_kwargs={"autoreset_mode": SAME_STEP})
-    assert_same(vector_trajectory(native, actions, 11, TASK[env_id]), vector_trajectory(sync, actions, 11, TASK[env_id]))
+    assert_same(vector_trajectory(native, actions, 11, TASK[env_id]),
+                vector_trajectory(sync, actions, 11, TASK[env_id]))
 
 
 @pytest.mark.parametrize("env_id", IDS)
@@ -167,7 +168,7 @@ def test_same_step_autoreset_puts_the_final_obs_in_info(env_id):
     vec = gym.make_vec(env_id, num_envs=E)
     first, _ = vec.reset(seed=0, options={"task": TASK[env_id]})
     a = np.ones(E, dtype=np.int64)
-    for t in range(L - 1):
+    for _ in range(L - 1):
         before, _, term, trunc, info = vec.step(a)
         assert not trunc.any() and not term.any() and "final_obs" not in info
     obs, _, term, trunc, info = vec.step(a)

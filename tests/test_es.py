@@ -22,7 +22,7 @@ def view(obs, actions, rewards, env_ids, extras=None):
     n = len(rewards)
     return View(obs=obs, actions=actions, rewards=np.asarray(rewards, np.float32), next_obs=obs,
                 terminated=np.zeros(n, bool), ends=np.ones(n, bool), durations=np.ones(n, np.int64),
-                env_ids=np.asarray(env_ids, np.int64), master_actions=np.zeros(n, np.int64), extras=extras or {})
+                env_ids=np.asarray(env_ids, np.int64), extras=extras or {})
 
 
 def test_centred_ranks_span_half_and_share_ties():
@@ -155,7 +155,8 @@ t = MetaTrainer(RunConfig(task='four_rooms', master='random-choice', sub='es', g
                           rollout_steps=200, warmup=1, joint=2, total_steps=2400, stagger=False))
 before = t.subs[0].state()['mean'].copy()
 t.train()
-print(t.env_steps, any(s.state()['adam_t'] > 0 for s in t.subs), 'torch' in sys.modules and sys.modules['torch'] is not None)
+print(t.env_steps, any(s.state()['adam_t'] > 0 for s in t.subs),
+      'torch' in sys.modules and sys.modules['torch'] is not None)
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -35,8 +35,7 @@ def _view(rng, n, space):
     ends[-1] = True
     return View(obs=obs, actions=rng.integers(space.n, size=n), rewards=rng.normal(size=n).astype(np.float32),
                 next_obs=np.roll(obs, -1, axis=0), terminated=np.zeros(n, bool), ends=ends,
-                durations=np.ones(n, np.int64), env_ids=np.repeat(np.arange(n // 10), 10)[:n],
-                master_actions=np.zeros(n, np.int64))
+                durations=np.ones(n, np.int64), env_ids=np.repeat(np.arange(n // 10), 10)[:n])
 
 
 @pytest.mark.parametrize("name", _loadable())

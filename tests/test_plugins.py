@@ -28,7 +28,8 @@ def install_example(name: str, target: Path, scratch: Path) -> None:
     if (major, minor) < (70, 1) and importlib.util.find_spec("wheel") is None:
         pytest.skip(f"setuptools {major}.{minor} builds wheels only with the 'wheel' package installed")
     source = scratch / name  # a copy: the build leaves build/ and egg-info
-    shutil.copytree(REPO / "examples" / name, source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    shutil.copytree(REPO / "examples" / name, source,
+                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
     res = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index",
                           "--quiet", "--target", str(target), str(source)],
                          capture_output=True, text=True, timeout=240)
@@ -61,7 +62,7 @@ def _fake_dist(site: Path, name: str, entry_points: str) -> None:
 def test_the_installed_plugin_is_listed_and_trains_by_name(site, tmp_path):
     res = mlsh(site, "list", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    line = next(l for l in res.stdout.splitlines() if l.strip().startswith("reinforce"))
+    line = next(line for line in res.stdout.splitlines() if line.strip().startswith("reinforce"))
     assert "mlsh_reinforce_example:Reinforce" in line and "master,sub" in line.split()
     out = tmp_path / "run"
     res = mlsh(site, "--task", "four_rooms", "--master", "reinforce", "--sub", "reinforce", "--groups", "2",
@@ -81,11 +82,12 @@ def test_broken_and_duplicate_plugins_warn_naming_the_distribution(site, tmp_pat
     res = mlsh(os.pathsep.join([str(site), str(bad)]), "list", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert "broken" in res.stdout and "reinforce" in res.stdout and "es " in res.stdout
-    warnings = [l for l in res.stderr.splitlines() if l.startswith("warning:")]
+    warnings = [w for w in res.stderr.splitlines() if w.startswith("warning:")]
     assert any("'broken'" in w and "broken-plugin" in w and "failed to load" in w for w in warnings), res.stderr
     assert any("'es'" in w and "dup-plugin" in w and "already registered by mlsh (built-in)" in w
                for w in warnings), res.stderr
-    res = mlsh(os.pathsep.join([str(site), str(bad)]), "--task", "four_rooms", "--master", "reinforce", "--sub", "broken",
+    res = mlsh(os.pathsep.join([str(site), str(bad)]), "--task", "four_rooms", "--master", "reinforce",
+               "--sub", "broken",
                cwd=tmp_path)  # a numpy master: the error is the broken plugin's, with or without torch
     assert res.returncode == 2 and "'broken'" in res.stderr and "cannot be imported" in res.stderr
 
@@ -93,7 +95,7 @@ def test_broken_and_duplicate_plugins_warn_naming_the_distribution(site, tmp_pat
 def test_the_installed_task_is_listed_checked_and_trains_by_name(site, tmp_path):
     res = mlsh(site, "list", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
-    line = next(l for l in res.stdout.splitlines() if l.strip().startswith("corridor"))
+    line = next(line for line in res.stdout.splitlines() if line.strip().startswith("corridor"))
     assert "mlsh_corridor_example:CorridorTasks" in line and line.split()[2:7] == ["2", "5", "5", "5", "40"]
     code = ("from gymnasium.utils.env_checker import check_env\n"
             "import numpy as np\n"
@@ -106,7 +108,8 @@ def test_the_installed_task_is_listed_checked_and_trains_by_name(site, tmp_path)
             "obs, _ = env.reset(options={'task': 'right'})\n"
             "print(sum(env.step(1)[1] for _ in range(40)), tasks.oracle_return())")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(site), str(REPO)])}
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=120)
     assert res.returncode == 0, res.stderr
     assert res.stdout.split() == ["8.0", "8.0"]  # walking right on the right task is the oracle
     out = tmp_path / "run"

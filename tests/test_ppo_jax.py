@@ -47,7 +47,7 @@ def random_view(learner, n=300, seed=1) -> View:
     ends[9::10] = ends[-1] = True
     return View(obs=obs, actions=actions, rewards=rng.random(n).astype(np.float32), next_obs=np.roll(obs, -1, axis=0),
                 terminated=ends & (rng.random(n) < 0.5), ends=ends, durations=np.ones(n, np.int64),
-                env_ids=np.zeros(n, np.int64), master_actions=np.zeros(n, np.int64))
+                env_ids=np.zeros(n, np.int64))
 
 
 def torch_or_skip():
@@ -101,7 +101,7 @@ def test_bad_config_and_spaces_raise():
     obs = np.zeros((4, 6), np.float32)
     view = View(obs=obs, actions=np.array([0, 1, 2, 3]), rewards=np.zeros(4, np.float32), next_obs=obs,
                 terminated=np.ones(4, bool), ends=np.ones(4, bool), durations=np.ones(4, np.int64),
-                env_ids=np.zeros(4, np.int64), master_actions=np.zeros(4, np.int64))
+                env_ids=np.zeros(4, np.int64))
     with pytest.raises(ValueError, match="outside"):
         learner.update(view)
 

@@ -35,7 +35,7 @@ def make_view(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, *, next
                 next_obs=obs if next_obs is None else next_obs,
                 terminated=np.ones(n, bool) if terminated is None else terminated,
                 ends=np.ones(n, bool) if ends is None else ends, durations=np.ones(n, np.int64),
-                env_ids=np.zeros(n, np.int64), master_actions=np.zeros(n, np.int64), extras=extras or {})
+                env_ids=np.zeros(n, np.int64), extras=extras or {})
 
 
 def random_view(learner: PPOTorch, n: int = 100, seed: int = 1, obs_dim: int = 6) -> View:

@@ -41,15 +41,14 @@ def test_final_observation_is_the_true_successor_and_reset_obs_follows():
     np.testing.assert_allclose(r.next_obs[2, 0], r.obs[3, 0])
 
 
-def test_random_replacement_rate_and_what_is_recorded():
+def test_random_replacement_rate_and_only_at_macro_starts():
     r, _, _ = _run(steps=700, p=0.5, seed=1)
-    starts = r.macro_start
-    frac = r.master_random[starts].mean()
-    assert 0.4 < frac < 0.6
-    # env 1's master always says 1: any 0 recorded there must be a replaced choice
-    picked0 = starts[:, 1] & (r.sub_choice[:, 1] == 0)
-    assert picked0.any() and r.master_random[picked0, 1].all()
-    assert not r.master_random[~starts].any()
+    # env 0's master always says 0 and env 1's 1: a replacement draws any of the K=2 sub-policies, so
+    # p/K = 1/4 of the choices differ from the master's, and only where a macro step starts
+    changed = r.sub_choice != np.array([0, 1])
+    assert 0.18 < changed[r.macro_start].mean() < 0.32
+    switched = np.vstack([np.zeros((1, 2), bool), r.sub_choice[1:] != r.sub_choice[:-1]])
+    assert not (switched & ~r.macro_start).any()
 
 
 def test_rollout_is_deterministic_under_the_rng():
@@ -91,8 +90,7 @@ def test_lockstep_groups_equal_solo_rollouts_and_batch_the_sub_policies():
     solo = [collect_rollouts([job(1, 0, [0, 1], True)], subs, steps=12, macro_duration=3)[0],
             collect_rollouts([job(2, 1, [2, 3], False)], subs, steps=12, macro_duration=3)[0]]
     for a, b in zip(together, solo):
-        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "sub_choice", "macro_start",
-                     "master_random"):
+        for name in ("obs", "actions", "rewards", "next_obs", "terminated", "truncated", "sub_choice", "macro_start"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
         assert a.episode_returns == b.episode_returns
     assert calls == sum(s.calls for s in subs) - calls  # flags differ: no batching possible, same calls

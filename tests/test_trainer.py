@@ -31,7 +31,7 @@ def test_stagger_puts_one_group_at_a_time_in_its_joint_phase_and_keeps_phi_busy(
         updates_per_iteration.append((joint, got))
     # W=2, U=1, G=3: offsets 0, 1, 2 -> from iteration 2 on exactly one group is in its joint phase
     assert [j for j, _ in updates_per_iteration] == [[], [], [0], [1], [2], [0], [1], [2], [0]]
-    for joint, got in updates_per_iteration[2:]:
+    for _, got in updates_per_iteration[2:]:
         assert sum(got) >= 1
     assert t.env_steps == 9 * 3 * 12
     t.close()
@@ -92,7 +92,8 @@ def test_bad_settings_name_the_setting():
     registry.BUILTIN["mlsh.learners"]["no-backend"] = "no_such_backend.learner:Learner"
     registry.available.cache_clear()
     try:
-        with pytest.raises(registry.UnknownNameError, match="'no-backend' .* cannot be imported.*is its package installed"):
+        with pytest.raises(registry.UnknownNameError,
+                           match="'no-backend' .* cannot be imported.*is its package installed"):
             MetaTrainer(_cfg(master="no-backend"))
     finally:
         del registry.BUILTIN["mlsh.learners"]["no-backend"]

@@ -13,8 +13,9 @@ def _rollout(T=6, E=1, choice=None, starts=None, rewards=None, terminated=None, 
                    rewards=np.asarray(rewards, np.float32).reshape(T, E),
                    next_obs=obs + 100, terminated=np.asarray(terminated or [0] * T * E, bool).reshape(T, E),
                    truncated=np.asarray(truncated or [0] * T * E, bool).reshape(T, E),
-                   sub_choice=np.asarray(choice, np.int64).reshape(T, E), macro_start=np.asarray(starts, bool).reshape(T, E),
-                   master_random=np.zeros((T, E), bool), env_ids=np.arange(E), num_subs=2, sub_extras=extras or {})
+                   sub_choice=np.asarray(choice, np.int64).reshape(T, E),
+                   macro_start=np.asarray(starts, bool).reshape(T, E), env_ids=np.arange(E), num_subs=2,
+                   sub_extras=extras or {})
 
 
 def test_master_view_sums_rewards_per_macro_step_and_ends_at_episode_and_rollout_end():
@@ -50,8 +51,8 @@ def test_sub_policy_views_split_by_active_sub_and_cut_at_switches():
     np.testing.assert_array_equal(v1.rewards, [3, 4])
     np.testing.assert_array_equal(v0.ends, [False, True, False, True])
     np.testing.assert_array_equal(v1.ends, [False, True])
-    np.testing.assert_array_equal(v0.master_actions, [0, 0, 0, 0])
-    np.testing.assert_array_equal(v1.master_actions, [1, 1])
+    np.testing.assert_array_equal(v0.obs[:, 0], [0, 1, 4, 5])  # each sees exactly its own steps
+    np.testing.assert_array_equal(v1.obs[:, 0], [2, 3])
     assert (v0.durations == 1).all()
 
 

@@ -181,7 +181,8 @@ def movement_field(tracks: list[np.ndarray], shape: tuple[int, int], bins: int) 
     return rows, cols, mean[..., 0], mean[..., 1], counts
 
 
-def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, episodes: int = PICTURE_EPISODES, seed: int = 0,
+def movement_picture(tasks: TaskDistribution, subs: list, path: str | Path, *, episodes: int = PICTURE_EPISODES,
+                     seed: int = 0,
                      max_steps: int | None = None, bins: int = 13, task: Task = None) -> Path:
     """One panel per sub-policy: arrows of its mean movement over ``episodes`` forced episodes on the world.
 

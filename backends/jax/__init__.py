@@ -1,6 +1,6 @@
 """What any JAX learner needs: networks, distributions, optax, state as numpy.
 
-Arrays cross module boundaries as numpy (STYLE.md); jax arrays live only inside a learner. Parameters
+Arrays cross module boundaries as numpy (the core sees only numpy); jax arrays live only inside a learner. Parameters
 are a flat ``{name: array}`` dict with the names and layouts of the torch backend's ``state_dict``
 (``"policy.0.weight"`` of shape (out, in), ``"policy.0.bias"``, ...), so parameters and checkpoints
 move between backends unchanged. Everything random takes an explicit ``numpy.random.Generator``

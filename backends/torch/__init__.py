@@ -1,6 +1,6 @@
 """What any PyTorch learner needs: networks, distributions, conversions, RNG and state in numpy form.
 
-Arrays cross module boundaries as numpy (STYLE.md); tensors live only inside a learner. Everything
+Arrays cross module boundaries as numpy (the core sees only numpy); tensors live only inside a learner. Everything
 random takes an explicit ``torch.Generator`` or ``numpy.random.Generator``, so a learner is a pure
 function of its seed and never touches (or depends on) the global RNGs of torch or numpy. The numpy
 pieces of acting (forward, sampling, observation statistics, seeds) come from ``backends.common``.

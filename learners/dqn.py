@@ -43,6 +43,7 @@ class DQN(Learner):
 
     spec = LearnerSpec(name="dqn", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete,),
                        description="double DQN (replay, target network, epsilon-greedy), PyTorch",
+                       act_extras=("value",),  # max_a Q; it learns from its own TD targets, not given advantages
                        option_help={
                            "lr": "Adam learning rate",
                            "hidden_sizes": "hidden layer widths of the Q-network (tanh)",
@@ -76,7 +77,8 @@ class DQN(Learner):
           target network.
         - ``eps_start``/``eps_final``/``exploration_updates``: linear decay over that many update calls
           (0: a quarter of the warmup W, rounded up: 5 on Four Rooms), then ``eps_final``. A fresh master
-          is scored by its return over its whole life on the task, so it must stop exploring early. Acting with ``training=False`` (experience that
+          is scored by its return over its whole life on the task, so it must stop exploring early. Acting with
+          ``training=False`` (experience that
           no update will see) uses ``eps_final``: exploring there would only cost return.
         - ``buffer_size``: rows kept (oldest overwritten). A master's whole life on Four Rooms is
           50 x 80 = 4000 macro transitions, so its default buffer never overflows.

@@ -23,7 +23,7 @@ import numpy as np
 
 from mlsh_core import checkpoint, registry, schedule
 from mlsh_core.group import Group, GroupResult
-from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
+from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.env_workers import EnvWorkers
@@ -112,6 +112,7 @@ class MetaTrainer:
         self.master_space = gym.spaces.Discrete(cfg.num_subs)
         check_learner_fits(self.master_cls, "master", self.master_space)
         check_learner_fits(self.sub_cls, "sub", self.act_space)
+        check_switch_mode(self.sub_cls, cfg.switch_mode)
         check_same_spaces(self.tasks, np.random.default_rng(cfg.seed))
         # one seed sequence for the whole run: groups and sub-policies get independent streams
         root = np.random.SeedSequence(cfg.seed)
@@ -127,6 +128,7 @@ class MetaTrainer:
                   first_warmup=cfg.warmup + offsets[g], random_choice_prob=cfg.random_choice_prob,
                   switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
                   seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler,
+                  sub_env_return="env_return" in self.sub_cls.spec.view_extras,
                   make_vec=None if self.env_workers is None else functools.partial(self._remote_vec, g))
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
         self.iteration = 0
@@ -145,7 +147,8 @@ class MetaTrainer:
                               warmup=c.warmup, joint=c.joint, rollout_steps=c.rollout_steps)
 
     def make_master(self, group: int, seed: int) -> Learner:
-        return self.master_cls(self.obs_space, self.master_space, self._context("master", group, self.cfg.envs_per_group),
+        context = self._context("master", group, self.cfg.envs_per_group)
+        return self.master_cls(self.obs_space, self.master_space, context,
                                self.cfg.master_opts, seed)
 
     def make_sub(self, k: int, seed: int) -> Learner:
@@ -181,7 +184,8 @@ class MetaTrainer:
 
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
-        spaces = {"observation": checkpoint.space_state(self.obs_space), "action": checkpoint.space_state(self.act_space)}
+        spaces = {"observation": checkpoint.space_state(self.obs_space),
+                  "action": checkpoint.space_state(self.act_space)}
         return {"config": self.cfg.to_json(), "iteration": self.iteration, "env_steps": self.env_steps,
                 "spaces": spaces if None not in spaces.values() else None,
                 "task_sampler": self.task_sampler.state(), "subs": [s.state() for s in self.subs],
@@ -295,7 +299,8 @@ def _check_finite(metrics: dict[str, float], who: str) -> None:
 def _tb_scalars(rows: list[dict[str, Any]], wall: float, steps: int) -> dict[str, float]:
     out: dict[str, float] = {"time/steps_per_second": steps / max(wall, 1e-9)}
     for phase in (schedule.WARMUP, schedule.JOINT):
-        rets = [r["episode_return_mean"] for r in rows if r["phase"] == phase and not math.isnan(r["episode_return_mean"])]
+        rets = [r["episode_return_mean"] for r in rows
+                if r["phase"] == phase and not math.isnan(r["episode_return_mean"])]
         if rets:
             out[f"return/{phase}"] = float(np.mean(rets))
     for key in {k for r in rows for k in r if "/" in k}:

@@ -90,7 +90,8 @@ class AntEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if reward not in REWARDS:
             raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
-        if not (isinstance(ctrl_cost_weight, (int, float)) and math.isfinite(ctrl_cost_weight) and ctrl_cost_weight >= 0):
+        weight_ok = isinstance(ctrl_cost_weight, (int, float)) and math.isfinite(ctrl_cost_weight)
+        if not (weight_ok and ctrl_cost_weight >= 0):
             raise ValueError(f"ctrl_cost_weight must be a finite number >= 0, got {ctrl_cost_weight!r}")
         utils.EzPickle.__init__(self, render_mode=render_mode, width=width, height=height, camera_name=camera_name,
                                 observe_xy=observe_xy, joint_reset_every=joint_reset_every,

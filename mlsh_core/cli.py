@@ -264,7 +264,7 @@ def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
         raise UsageError(f"--resume continues a run with its own settings; --config {given['config']} sets "
                          + ", ".join(fixed))
     if fixed:
-        raise UsageError(f"--resume continues a run with its own settings; only --total-steps and --env-workers may "
+        raise UsageError("--resume continues a run with its own settings; only --total-steps and --env-workers may "
                          "change, got " + ", ".join("--" + name.replace("_", "-") for name in fixed))
     return {name: given[name] for name in free if name in given}
 

@@ -270,7 +270,8 @@ def test_tiny_mlsh_run_with_ppo_torch(task):
     trainer.train(on_iteration=rows.extend)
     trainer.close()
     assert trainer.env_steps == 240
-    assert any(r["phase"] == "joint" for r in rows) and any(k.endswith("/policy_loss") and k.startswith("sub") for r in rows for k in r)
+    assert any(r["phase"] == "joint" for r in rows)
+    assert any(k.startswith("sub") and k.endswith("/policy_loss") for r in rows for k in r)
     assert all(math.isfinite(r["episode_return_mean"]) for r in rows)
     if task != "ant_obstacle":  # random actions pay the control cost and make little progress
         assert all(r["episode_return_mean"] < 0 for r in rows)

@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from mlsh_backends.torch import (configure_threads, derive_seeds, make_generator, mlp, mlp_forward, mlp_layers,
                             mlp_numpy_layers, module_to_numpy, numpy_mlp_forward, numpy_to_module,
                             optimizer_state_from_numpy, optimizer_state_to_numpy, to_tensor)
-from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec
+from mlsh_core.learner import ROLES, Learner, LearnerContext, LearnerSpec, Range
 from mlsh_core.views import View
 
 
@@ -60,6 +60,16 @@ class DQN(Learner):
                            "huber_delta": "Huber loss threshold",
                            "adam_eps": "Adam epsilon",
                            "num_threads": "torch intra-op threads set at construction (<= 0 leaves torch's setting)",
+                       },
+                       option_ranges={
+                           "lr": Range(float, 0, 1, open_low=True), "hidden_sizes": Range("ints", 1, 65536),
+                           "gamma": Range(float, 0, 1), "batch_size": Range(int, 1, 1e6),
+                           "buffer_size": Range(int, 1, 1e8), "learning_starts": Range(int, 0, 1e8),
+                           "replay_ratio": Range(float, 0, 1000, open_low=True),
+                           "target_update_interval": Range(int, 1, 1e9), "eps_start": Range(float, 0, 1),
+                           "eps_final": Range(float, 0, 1), "exploration_updates": Range(int, 0, 1e9),
+                           "max_grad_norm": Range(float), "huber_delta": Range(float, 0, open_low=True),
+                           "adam_eps": Range(float, 0, 1, open_low=True), "num_threads": Range(int, -1, 1024),
                        })
 
     # ------------------------------------------------------------------------------------------ config

@@ -42,7 +42,7 @@ from typing import Any, Mapping
 import gymnasium as gym
 import numpy as np
 
-from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
+from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, Range
 from mlsh_core.views import View
 
 FITNESS_MODES = ("segment", "episode")
@@ -64,6 +64,15 @@ class ES(Learner):
                            "adam_beta1": "Adam beta1", "adam_beta2": "Adam beta2", "adam_eps": "Adam epsilon",
                            "output_init_scale": "normalised-column init scale of the last layer",
                            "envs_per_member": "consecutive env ids that act with the same population member",
+                       },
+                       option_ranges={
+                           "lr": Range(float, 0, 1, open_low=True), "noise_std": Range(float, 0, 100, open_low=True),
+                           "weight_decay": Range(float, 0, 1, open_high=True), "hidden_sizes": Range("ints", 1, 65536),
+                           "fitness": Range(str, choices=FITNESS_MODES), "stochastic": Range(bool),
+                           "adam_beta1": Range(float, 0, 1, open_high=True),
+                           "adam_beta2": Range(float, 0, 1, open_high=True),
+                           "adam_eps": Range(float, 0, 1, open_low=True), "output_init_scale": Range(float, 0, 100),
+                           "envs_per_member": Range(int, 1, 1e6),
                        })
 
     # ------------------------------------------------------------------------------------------ config

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mlsh_core.learner import ROLES
+from mlsh_core.learner import ROLES, Range
 
 ADV_NORM_MODES = ("batch", "minibatch", "none")
 
@@ -37,6 +37,31 @@ OPTION_HELP = {
     "adam_eps": "Adam epsilon",
     "num_threads": "torch intra-op threads set at construction (<= 0 leaves torch's setting)",
 }
+
+BIG = 1e6  # upper bound of counts and widths: far beyond any useful setting, well below an allocation that hangs
+
+OPTION_RANGES = {
+    "lr": Range(float, 0, 1, open_low=True),
+    "hidden_sizes": Range("ints", 1, 65536),
+    "epochs": Range(int, 1, 10_000),
+    "minibatch_size": Range(int, 0, BIG),
+    "num_minibatches": Range(int, 1, BIG),
+    "clip_coef": Range(float, 0, 10, open_low=True),
+    "clip_vloss": Range(bool),
+    "ent_coef": Range(float, 0, 100),
+    "vf_coef": Range(float, 0, 100),
+    "max_grad_norm": Range(float),
+    "gamma": Range(float, 0, 1),
+    "lam": Range(float, 0, 1),
+    "adv_norm": Range(str, choices=ADV_NORM_MODES),
+    "normalize_obs": Range(bool),
+    "obs_clip": Range(float, 0, open_low=True),
+    "policy_init_gain": Range(float, 0, 100, choices=("auto",)),
+    "init_log_std": Range(float, -20, 5),
+    "adam_eps": Range(float, 0, 1, open_low=True),
+    "num_threads": Range(int, -1, 1024),
+}
+DIAGNOSTICS = ("explained_variance",)  # NaN when the returns of a view are constant; feeds no update
 
 
 def default_config(role: str) -> dict[str, Any]:

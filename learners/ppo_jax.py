@@ -174,7 +174,8 @@ class PPOJax(Learner):
 
     spec = LearnerSpec(name="ppo-jax", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act",
-                       option_help={**ppo_common.OPTION_HELP, "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax computation in the process); other values leave XLA as it is"})
+                       option_help={**ppo_common.OPTION_HELP, "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax computation in the process); other values leave XLA as it is"},
+                       option_ranges=ppo_common.OPTION_RANGES, diagnostics=ppo_common.DIAGNOSTICS)
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:

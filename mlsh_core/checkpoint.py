@@ -10,8 +10,10 @@ from __future__ import annotations
 import io
 import json
 import os
+import struct
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -19,10 +21,15 @@ import numpy as np
 
 FORMAT = "mlsh-checkpoint-1"
 ARRAY_KEY = "__array__"
+TMP_GLOB = "*.mlsh.*.tmp"  # what save() leaves behind when the process is killed mid-write
+# what reading a damaged zip, JSON or .npy file can raise (zipfile: BadZipFile, NotImplementedError for an
+# unknown compression method, RuntimeError for encryption; json: RecursionError for deep nesting)
+_READ_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, KeyError, ValueError, OSError, EOFError,
+                NotImplementedError, RuntimeError, zlib.error, struct.error, OverflowError, MemoryError)
 
 
 class CheckpointError(ValueError):
-    pass
+    """The one error of reading a checkpoint: missing, unreadable, corrupt or not an mlsh checkpoint."""
 
 
 def _split(obj: Any, path: str, arrays: dict[str, np.ndarray]) -> Any:
@@ -43,10 +50,13 @@ def _split(obj: Any, path: str, arrays: dict[str, np.ndarray]) -> Any:
     raise TypeError(f"cannot checkpoint {type(obj).__name__} at {path!r}: use numpy arrays or JSON values")
 
 
-def _join(obj: Any, arrays: Any) -> Any:
+def _join(obj: Any, arrays: dict[str, np.ndarray]) -> Any:
     if isinstance(obj, dict):
         if set(obj) == {ARRAY_KEY}:
-            return arrays[obj[ARRAY_KEY]]
+            key = obj[ARRAY_KEY]
+            if not isinstance(key, str) or key not in arrays:
+                raise KeyError(f"array {key!r} is not in the file")
+            return arrays[key]
         return {k: _join(v, arrays) for k, v in obj.items()}
     if isinstance(obj, list):
         return [_join(v, arrays) for v in obj]
@@ -79,20 +89,38 @@ def save(path: str | os.PathLike, state: dict[str, Any]) -> None:
 
 
 def load(path: str | os.PathLike) -> dict[str, Any]:
-    """Read a checkpoint; CheckpointError names what is wrong with an unreadable or corrupt file."""
+    """Read a checkpoint; CheckpointError (and no other exception) names what is wrong with an unreadable,
+    corrupt or foreign file. No pickle is ever loaded."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path} (expected a file written by mlsh)")
     try:
         with zipfile.ZipFile(path) as zf:
             meta = json.loads(zf.read("meta.json"))
+            if not isinstance(meta, dict):
+                raise ValueError(f"meta.json holds a {type(meta).__name__}, not an object")
+            if meta.get("format") != FORMAT:
+                raise CheckpointError(f"{path} is not an mlsh checkpoint (format {meta.get('format')!r}, "
+                                      f"expected {FORMAT!r})")
+            if not isinstance(meta.get("state"), dict):
+                raise ValueError("meta.json has no state object")
             index = json.loads(zf.read("index.json"))
+            if not isinstance(index, list) or not all(isinstance(k, str) for k in index):
+                raise ValueError("index.json is not a list of array names")
             arrays = {key: np.load(io.BytesIO(zf.read(f"arrays/{i}.npy")), allow_pickle=False)
                       for i, key in enumerate(index)}
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as exc:
-        raise CheckpointError(f"checkpoint {path} is corrupt or unreadable ({exc}); "
+            return _join(meta["state"], arrays)
+    except CheckpointError:
+        raise
+    except _READ_ERRORS as exc:
+        raise CheckpointError(f"checkpoint {path} is corrupt or unreadable ({type(exc).__name__}: {exc}); "
                               "resume from an intact mlsh checkpoint") from exc
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not an mlsh checkpoint (format {meta.get('format')!r}, "
-                              f"expected {FORMAT!r})")
-    return _join(meta["state"], arrays)
+
+
+def remove_orphans(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files of checkpoint writes that were killed (only call with the run's lock held)."""
+    removed = []
+    for tmp in Path(folder).glob(TMP_GLOB):
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed

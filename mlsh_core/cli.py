@@ -1,10 +1,12 @@
 """The ``mlsh`` command: ``train`` (the default: ``mlsh --task X`` is ``mlsh train --task X``), ``list``,
 ``eval`` and ``render``.
 
-Every command checks its input before it starts working: bad input (a usage error) exits with status 2
-and one line naming the problem. An error in the work itself is a bug or a broken environment and keeps
-its traceback; a non-finite reward or loss stops training with status 1. Imports stay light: torch or
-jax load only when a learner that needs them is asked for.
+Every command checks all its input before it writes anything. Exit statuses: 0 done; 1 training stopped
+by a non-finite reward or loss; 2 bad input (one line naming the flag and what is valid; also a run
+folder that holds another run or is in use by another process); 74 the machine refused a write (disk
+full, permission denied, read-only); 130 stopped by Ctrl-C. Each of these is one line on stderr saying
+which checkpoint is kept. Any other error is a bug in mlsh or a plugin and keeps its traceback. Imports
+stay light: torch or jax load only when a learner that needs them is asked for.
 """
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import math
 import shutil
 import sys
 import textwrap
@@ -23,11 +26,18 @@ from mlsh_core.tasks import SAMPLING_MODES
 from mlsh_core.trainer import RunConfig
 from mlsh_core.views import SWITCH_MODES
 
-EXIT_USAGE = 2
 EXIT_TRAINING = 1
+EXIT_USAGE = 2
+EXIT_IO = 74  # sysexits.h EX_IOERR
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report it
 RUN_DEFAULTS = RunConfig()
 # RunConfig fields set by a flag of their own; the learner and task options come through --*-opt KEY=VALUE
 OPTION_FIELDS = {"master_opt": "master_opts", "sub_opt": "sub_opts", "task_opt": "task_opts"}
+# what --resume may change: how long the run goes on, how often it checkpoints, and the evaluation after it
+RESUMABLE = ("total_steps", "checkpoint_every", "eval_tasks", "eval_iterations")
+MAX_SEED = 2**63 - 1
+MAX_FPS = 1000.0
+MAX_EPISODES = 10_000
 
 
 class UsageError(Exception):
@@ -45,6 +55,46 @@ def usage_errors() -> Iterator[None]:
         yield
     except (UnknownNameError, CheckpointError, MissingExtraError, ValueError, FileNotFoundError) as exc:
         raise UsageError(str(exc)) from exc
+
+
+# argparse types: a bad value is refused by the parser with "argument --FLAG: ..." and exit status 2
+def integer(low: int, high: int | None = None) -> Any:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if value < low or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"must be an integer {f'in {low}..{high}' if high is not None else f'>= {low}'}"
+                                             f", got {text}")
+        return value
+    parse.__name__ = "integer"
+    return parse
+
+
+def number(low: float, high: float, open_low: bool = False) -> Any:
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < low or value > high or (open_low and value == low):
+            raise argparse.ArgumentTypeError(f"must be a number in {'(' if open_low else '['}{low:g}, {high:g}], "
+                                             f"got {text}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+def nonempty(text: str) -> str:
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return text
+
+
+POSITIVE = integer(1)
+SEED = integer(0, MAX_SEED)
+PROBABILITY = number(0.0, 1.0)
 
 
 def key_values(items: Sequence[str] | None, flag: str) -> dict[str, Any]:
@@ -73,9 +123,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     it is given, so what the user set is known)."""
     p.set_defaults(func=cmd_train)
     run = p.add_argument_group("the run (defaults: RunConfig; 'the task's': the task's paper settings)")
-    run.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
-    run.add_argument("--master", help=f"learner for the master (default {_default('master')})")
-    run.add_argument("--sub", help=f"learner for the sub-policies (default {_default('sub')})")
+    run.add_argument("--task", type=nonempty, help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
+    run.add_argument("--master", type=nonempty, help=f"learner for the master (default {_default('master')})")
+    run.add_argument("--sub", type=nonempty, help=f"learner for the sub-policies (default {_default('sub')})")
     for name, letter, what in (("num_subs", "K", "number of sub-policies"),
                                ("macro_duration", "N", "env steps per master decision"),
                                ("warmup", "W", "master-only iterations per task"),
@@ -87,9 +137,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                                ("seed", None, "seed of the whole run"),
                                ("checkpoint_every", None, "iterations between checkpoints")):
         label = f"{letter}, {what}" if letter else what
-        run.add_argument("--" + name.replace("_", "-"), type=int, dest=name, metavar=letter or "INT",
-                         help=f"{label} (default {_default(name)})")
-    run.add_argument("--random-choice-prob", type=float, metavar="P",
+        run.add_argument("--" + name.replace("_", "-"), type=SEED if name == "seed" else POSITIVE, dest=name,
+                         metavar=letter or "INT", help=f"{label} (default {_default(name)})")
+    run.add_argument("--random-choice-prob", type=PROBABILITY, metavar="P",
                      help="probability that a master choice is replaced by a random sub-policy "
                           f"(default {_default('random_choice_prob')}, as the original)")
     run.add_argument("--switch-mode", choices=SWITCH_MODES,
@@ -106,43 +156,49 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                      help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
     io = p.add_argument_group("files and evaluation")
-    io.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
-    io.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
-    io.add_argument("--eval-tasks", type=int, metavar="T",
+    io.add_argument("--out", type=nonempty, help="run folder (default runs/TASK-seedSEED); one that holds a run "
+                    "is refused unless --overwrite")
+    io.add_argument("--overwrite", action="store_true", help="replace the run in --out (its checkpoint, metrics "
+                    "and logs)")
+    io.add_argument("--resume", type=nonempty, metavar="DIR",
+                    help="continue the run in DIR (writing into DIR); only " + ", ".join(
+                        "--" + n.replace("_", "-") for n in RESUMABLE) + " may differ from the run's")
+    io.add_argument("--eval-tasks", type=integer(0), metavar="T",
                     help="after training, evaluate fresh masters on T unseen tasks (default: none)")
-    io.add_argument("--eval-iterations", type=int, metavar="I", help="master iterations per unseen task (default: W)")
+    io.add_argument("--eval-iterations", type=POSITIVE, metavar="I",
+                    help="master iterations per unseen task (default: W)")
 
 
 def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     from mlsh_core.evaluation import EVAL_SEED, EVAL_TASKS
 
     p.set_defaults(func=cmd_eval)
-    p.add_argument("--run", required=True, help="run folder with a checkpoint")
-    p.add_argument("--tasks", type=int, default=EVAL_TASKS, help="number of unseen tasks (default %(default)s)")
-    p.add_argument("--iterations", type=int, help="master iterations per task (default: the run's W)")
-    p.add_argument("--seed", type=int, default=EVAL_SEED, help="seed of the unseen tasks (default %(default)s)")
-    p.add_argument("--random-choice-prob", type=float, default=0.0,
+    p.add_argument("--run", required=True, type=nonempty, help="run folder with a checkpoint")
+    p.add_argument("--tasks", type=POSITIVE, default=EVAL_TASKS, help="number of unseen tasks (default %(default)s)")
+    p.add_argument("--iterations", type=POSITIVE, help="master iterations per task (default: the run's W)")
+    p.add_argument("--seed", type=SEED, default=EVAL_SEED, help="seed of the unseen tasks (default %(default)s)")
+    p.add_argument("--random-choice-prob", type=PROBABILITY, default=0.0,
                    help="random replacement of master choices during evaluation (default %(default)s)")
-    p.add_argument("--task", help="evaluate on another task distribution with the same spaces (transfer, e.g. "
+    p.add_argument("--task", type=nonempty, help="evaluate on another task distribution with the same spaces (transfer, e.g. "
                    "ant_obstacle for a run on ant_twowalk); default: the run's task")
-    p.add_argument("--out", help="folder for eval.csv/eval.png (default: the run folder)")
+    p.add_argument("--out", type=nonempty, help="folder for eval.csv/eval.png (default: the run folder)")
 
 
 def add_render_arguments(p: argparse.ArgumentParser) -> None:
     from mlsh_core import render
 
     p.set_defaults(func=cmd_render)
-    p.add_argument("--run", required=True, help="run folder with a checkpoint")
-    p.add_argument("--task", help="task distribution to play on (default: the run's); another one needs --sub, "
+    p.add_argument("--run", required=True, type=nonempty, help="run folder with a checkpoint")
+    p.add_argument("--task", type=nonempty, help="task distribution to play on (default: the run's); another one needs --sub, "
                    "and its spaces must be the run's")
-    p.add_argument("--sub", type=int, help="force sub-policy k for the whole episode (default: the master chooses)")
-    p.add_argument("--group", type=int, default=0, help="whose master and task to play (default group %(default)s)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the episode (and of the task, for another task)")
-    p.add_argument("--max-steps", type=int, help="stop the episode after this many steps (default: its length)")
-    p.add_argument("--fps", type=float, default=render.FPS, help="frames per second of the video (default %(default)s)")
-    p.add_argument("--episodes", type=int, default=render.PICTURE_EPISODES,
+    p.add_argument("--sub", type=integer(0), help="force sub-policy k for the whole episode (default: the master chooses)")
+    p.add_argument("--group", type=integer(0), default=0, help="whose master and task to play (default group %(default)s)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the episode (and of the task, for another task)")
+    p.add_argument("--max-steps", type=POSITIVE, help="stop the episode after this many steps (default: its length)")
+    p.add_argument("--fps", type=number(0.0, MAX_FPS, open_low=True), default=render.FPS, help="frames per second of the video (default %(default)s)")
+    p.add_argument("--episodes", type=integer(1, MAX_EPISODES), default=render.PICTURE_EPISODES,
                    help="forced episodes per sub-policy in a picture (default %(default)s)")
-    p.add_argument("--out", help=f"FILE{'|'.join(render.VIDEO_SUFFIXES)} (video) or "
+    p.add_argument("--out", type=nonempty, help=f"FILE{'|'.join(render.VIDEO_SUFFIXES)} (video) or "
                    f"FILE{'|'.join(render.PICTURE_SUFFIXES)} (picture); default RUN/render.gif")
 
 
@@ -186,46 +242,100 @@ def run_config(args: argparse.Namespace) -> RunConfig:
     return RunConfig(**values)
 
 
-def _resume_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """A resumed run keeps its settings; only how long it trains may change."""
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _check_resume_flags(args: argparse.Namespace, run: str) -> dict[str, Any]:
+    """The settings a resumed run takes from the flags (only RESUMABLE ones); a flag that contradicts the run
+    is refused, naming it (a flag that repeats the run's own value is fine)."""
+    from mlsh_core.checkpoint import load
+    from mlsh_core.trainer import CHECKPOINT_NAME
+
     given = vars(args)
-    fields = {f.name for f in dataclasses.fields(RunConfig)} | set(OPTION_FIELDS)
-    fixed = sorted(name for name in given if name in fields and name != "total_steps")
-    if fixed:
-        raise UsageError(f"--resume continues a run with its own settings; only --total-steps may change, got "
-                         + ", ".join("--" + name.replace("_", "-") for name in fixed))
-    return {"total_steps": given["total_steps"]} if "total_steps" in given else {}
+    with usage_errors():
+        saved = load(Path(run) / CHECKPOINT_NAME).get("config")
+    if not isinstance(saved, dict):
+        raise UsageError(f"checkpoint in {run} has no config; resume from an intact mlsh checkpoint")
+    fields = {f.name for f in dataclasses.fields(RunConfig)}
+    overrides, contradict = {}, []
+    for name, value in given.items():
+        if name in RESUMABLE:
+            if name in fields:
+                overrides[name] = value
+        elif name in OPTION_FIELDS:
+            stored = saved.get(OPTION_FIELDS[name])
+            stored = stored if isinstance(stored, dict) else {}
+            if name != "task_opt":  # a learner option set to its default repeats the run
+                from mlsh_core import registry
+
+                role = name.split("_")[0]
+                with usage_errors():
+                    stored = {**registry.load_learner(saved.get(role, "")).default_config(role), **stored}
+            for key, v in key_values(value, _flag(name)).items():
+                if key not in stored or stored[key] != v:
+                    contradict.append(f"{_flag(name)} {key}={json.dumps(v)} (the run has "
+                                      f"{json.dumps(stored[key]) if key in stored else 'no such option'})")
+        elif name == "stagger":
+            if saved.get(name) != value:
+                contradict.append("--no-stagger (the run staggers its groups)")
+        elif name in fields:
+            if saved.get(name) != value:
+                contradict.append(f"{_flag(name)} {value} (the run has {saved.get(name)})")
+        elif name == "out" and Path(value).resolve() != Path(run).resolve():
+            contradict.append(f"--out {value} (a resumed run writes into its own folder {run})")
+        elif name == "overwrite" and value:
+            contradict.append("--overwrite (it starts a new run)")
+    if contradict:
+        raise UsageError(f"--resume {run} continues the run with its own settings; these flags contradict it: "
+                         + "; ".join(contradict) + ". Only " + ", ".join(_flag(n) for n in RESUMABLE)
+                         + " may change on resume")
+    return overrides
 
 
 def build_trainer(args: argparse.Namespace):
-    """The trainer and its run folder, from a checkpoint (--resume) or the flags; raises UsageError."""
+    """The trainer and its run folder, from a checkpoint (--resume) or the flags, with every input checked
+    and nothing written; raises UsageError."""
+    from mlsh_core.rundir import check_new_run_folder
     from mlsh_core.trainer import MetaTrainer
 
     with usage_errors():
         if "resume" in args:
-            trainer = MetaTrainer.from_checkpoint(args.resume, **_resume_overrides(args))
+            overrides = _check_resume_flags(args, args.resume)
+            trainer = MetaTrainer.from_checkpoint(args.resume, **overrides)
             print(f"resuming {args.resume} at iteration {trainer.iteration}, {trainer.env_steps} env steps",
                   file=sys.stderr)
             return trainer, Path(args.resume)
         cfg = run_config(args)
         out = Path(getattr(args, "out", None) or f"runs/{cfg.task}-seed{cfg.seed}")
+        check_new_run_folder(out, getattr(args, "overwrite", False))
         return MetaTrainer(cfg, out), out
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from mlsh_core.trainer import TrainingError
+    from mlsh_core.rundir import RunFolderError
+    from mlsh_core.trainer import Interrupted, TrainingError
 
     eval_argv = _eval_after_training(args)
     trainer, out = build_trainer(args)
     c = trainer.cfg
+    per_group = trainer.groups[0].steps * c.envs_per_group
+    if per_group != c.rollout_steps:
+        print(f"note: D={c.rollout_steps} runs as {per_group} env steps per group and iteration (a whole "
+              f"{trainer.groups[0].steps} steps of each of the E={c.envs_per_group} envs)", file=sys.stderr)
     print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
           f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} -> {out}",
           file=sys.stderr)
     try:
-        trainer.train()
+        trainer.train(overwrite=getattr(args, "overwrite", False))
+    except RunFolderError as exc:  # another process holds the folder, or a run appeared in it meanwhile
+        raise UsageError(str(exc)) from exc
     except TrainingError as exc:
         print(f"mlsh: error: {exc}", file=sys.stderr)
         return EXIT_TRAINING
+    except Interrupted as exc:
+        print(f"mlsh: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     finally:
         trainer.close()
     from mlsh_core.plots import plot_training
@@ -256,11 +366,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from mlsh_core.evaluation import evaluate, format_eval, write_eval
     from mlsh_core.trainer import MetaTrainer, build_tasks
 
-    if args.tasks < 1 or (args.iterations is not None and args.iterations < 1):
-        raise UsageError(f"--tasks and --iterations must be >= 1, got {args.tasks} and {args.iterations}")
-    if not 0.0 <= args.random_choice_prob <= 1.0:
-        raise UsageError(f"--random-choice-prob must be in [0, 1], got {args.random_choice_prob}")
+    from mlsh_core.rundir import check_output_folder
+
+    out = Path(args.out or args.run)
     with usage_errors():
+        check_output_folder(out, "--out" if args.out else "--run")
         trainer = MetaTrainer.from_checkpoint(args.run)
     transfer = args.task is not None and args.task != trainer.cfg.task
     try:
@@ -273,7 +383,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         result = evaluate(trainer, args.tasks, args.iterations, args.seed, args.random_choice_prob, tasks)
     finally:
         trainer.close()
-    files = write_eval(result, Path(args.out or args.run), prefix=f"eval-{args.task}" if transfer else "eval")
+    files = write_eval(result, out, prefix=f"eval-{args.task}" if transfer else "eval")
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -290,11 +400,13 @@ def _render_target(args: argparse.Namespace) -> tuple[Path, bool]:
     if not picture and out.suffix.lower() not in render.VIDEO_SUFFIXES:
         raise UsageError(f"--out must end in one of {', '.join(render.VIDEO_SUFFIXES + render.PICTURE_SUFFIXES)}, "
                          f"got {out.name!r}")
-    for flag, value in (("--max-steps", args.max_steps), ("--episodes", args.episodes)):
-        if value is not None and value < 1:
-            raise UsageError(f"{flag} must be >= 1, got {value}")
-    if args.fps <= 0:
-        raise UsageError(f"--fps must be > 0, got {args.fps}")
+    from mlsh_core.rundir import check_output_folder
+
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a folder; give a file name ending in one of "
+                         f"{', '.join(render.VIDEO_SUFFIXES + render.PICTURE_SUFFIXES)}")
+    with usage_errors():
+        check_output_folder(out.parent, "--out")
     return out, picture
 
 
@@ -454,12 +566,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or (argv[0] not in COMMANDS and argv[0] not in ("-h", "--help", "--version")):
         argv = ["train", *argv]  # training is the default command
-    args = build_parser().parse_args(argv)  # an argparse usage error exits with status 2 itself
+    from mlsh_core.rundir import FAULT_ERRNOS
+
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:  # argparse: usage errors (status 2, its message printed), --help, --version
+        return exc.code if isinstance(exc.code, int) else EXIT_USAGE
     try:
         return args.func(args)
     except UsageError as exc:
         print(f"mlsh: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("mlsh: stopped by Ctrl-C", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except OSError as exc:  # a full disk, a permission or a read-only file system: the machine, not mlsh
+        if exc.errno not in FAULT_ERRNOS:
+            raise
+        where = f" ({exc.filename})" if exc.filename and str(exc.filename) not in str(exc) else ""
+        print(f"mlsh: error: {exc}{where}", file=sys.stderr)
+        return EXIT_IO
 
 
 if __name__ == "__main__":

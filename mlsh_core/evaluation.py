@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -108,13 +110,24 @@ def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path
             col = result.returns[:, i]
             w.writerow([i, f"{col.mean():.4f}", f"{col.std():.4f}", f"{col.min():.4f}", f"{col.max():.4f}",
                         "" if result.oracle is None else f"{result.oracle:.4f}"])
-    (out / f"{prefix}.json").write_text(json.dumps({"task": result.task_name, "tasks": result.tasks,
-                                                    "returns": result.returns.tolist(), **result.summary()}, indent=2))
+    data = {"task": result.task_name, "tasks": result.tasks, "returns": result.returns.tolist(), **result.summary()}
+    (out / f"{prefix}.json").write_text(json.dumps(_strict_json(data), indent=2, allow_nan=False))
     written = [path, out / f"{prefix}.json"]
     from mlsh_core.plots import plot_eval
 
     png = plot_eval(result, out / f"{prefix}.png")
     return written + ([png] if png else [])
+
+
+def _strict_json(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as null: strict JSON readers reject the bare NaN Python writes."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict_json(v) for v in obj]
+    return obj
 
 
 def format_eval(result: EvalResult) -> str:

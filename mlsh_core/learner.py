@@ -11,6 +11,7 @@ population). A master is never reset in place: a new task gets a new learner ins
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping
 
@@ -24,6 +25,58 @@ ROLES = ("master", "sub")
 
 
 @dataclass(frozen=True)
+class Range:
+    """The valid values of one learner option, declared once by the learner and checked before a run starts.
+
+    ``kind`` is ``int``, ``float``, ``bool``, ``str`` or ``"ints"`` (a list of integers, e.g. layer widths).
+    Numbers must be finite and within ``low``/``high`` (``open_low``/``open_high`` exclude the bound); a
+    value in ``choices`` is valid too (for a string option: the only valid values).
+    """
+
+    kind: Any
+    low: float | None = None
+    high: float | None = None
+    open_low: bool = False
+    open_high: bool = False
+    choices: tuple[Any, ...] = ()
+
+    def describe(self) -> str:
+        if self.kind is bool:
+            return "true or false"
+        if self.kind is str:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        what = {int: "an integer", float: "a finite number", "ints": "a list of integers"}[self.kind]
+        bounds = []
+        if self.low is not None:
+            bounds.append(f"{'>' if self.open_low else '>='} {self.low:g}")
+        if self.high is not None:
+            bounds.append(f"{'<' if self.open_high else '<='} {self.high:g}")
+        if bounds:
+            what += (" with each " if self.kind == "ints" else " ") + " and ".join(bounds)
+        return what + "".join(f" or {c!r}" for c in self.choices)
+
+    def _number_ok(self, value: Any, integer: bool) -> bool:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            return False
+        if not math.isfinite(value) or (integer and not float(value).is_integer()):
+            return False
+        if self.low is not None and (value <= self.low if self.open_low else value < self.low):
+            return False
+        return not (self.high is not None and (value >= self.high if self.open_high else value > self.high))
+
+    def accepts(self, value: Any) -> bool:
+        if any(type(value) is type(c) and value == c for c in self.choices):
+            return True
+        if self.kind is bool:
+            return isinstance(value, bool)
+        if self.kind is str:
+            return False
+        if self.kind == "ints":
+            return isinstance(value, (list, tuple)) and all(self._number_ok(v, True) for v in value)
+        return self._number_ok(value, self.kind is int)
+
+
+@dataclass(frozen=True)
 class LearnerSpec:
     """What a learner declares about itself; the core checks a run's choice against it."""
 
@@ -32,6 +85,10 @@ class LearnerSpec:
     action_spaces: tuple[type[gym.Space], ...]  # e.g. (gym.spaces.Discrete, gym.spaces.Box)
     description: str = ""
     option_help: Mapping[str, str] = field(default_factory=dict)  # option -> its meaning (mlsh list --options)
+    option_ranges: Mapping[str, Range] = field(default_factory=dict)  # option -> its valid values
+    # metrics that describe an update but feed none (e.g. explained variance, NaN when returns are constant):
+    # a non-finite value here does not stop the run
+    diagnostics: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -58,15 +115,26 @@ class Learner(abc.ABC):
         self.observation_space = observation_space
         self.action_space = action_space
         self.context = context
-        unknown = set(config) - set(self.default_config(context.role))
-        if unknown:
-            raise ValueError(f"unknown option(s) {sorted(unknown)} for learner {self.spec.name!r} "
-                             f"({context.role}); valid: {sorted(self.default_config(context.role))}")
-        defaults = self.default_config(context.role)
-        for key, value in config.items():
-            _check_option_type(self.spec.name, key, value, defaults[key])
-        self.config = {**defaults, **config}
+        self.check_options(context.role, config)
+        self.config = {**self.default_config(context.role), **config}
         self.seed = seed
+
+    @classmethod
+    def check_options(cls, role: str, config: Mapping[str, Any]) -> None:
+        """Refuse unknown options and values outside their declared range (ValueError naming the key and
+        what is valid); cheap, so a run checks its options before it builds or writes anything."""
+        defaults = cls.default_config(role)
+        unknown = set(config) - set(defaults)
+        if unknown:
+            raise ValueError(f"unknown option(s) {sorted(unknown)} for learner {cls.spec.name!r} "
+                             f"({role}); valid: {sorted(defaults)}")
+        for key, value in config.items():
+            valid = cls.spec.option_ranges.get(key)
+            if valid is None:
+                _check_option_type(cls.spec.name, key, value, defaults[key])
+            elif not valid.accepts(value):
+                raise ValueError(f"option {key} of learner {cls.spec.name!r} ({role}) must be {valid.describe()}, "
+                                 f"got {value!r}")
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:
@@ -111,8 +179,8 @@ def _check_option_type(learner: str, key: str, value: Any, default: Any) -> None
     if isinstance(default, bool):
         ok, kind = isinstance(value, bool), "true or false"
     elif isinstance(default, (int, float)):
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-        kind = "a number"
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+        kind = "a finite number"
         if isinstance(default, int) and not isinstance(value, int):
             ok = ok and float(value).is_integer()
             kind = "an integer"

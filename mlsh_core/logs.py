@@ -6,6 +6,7 @@ needs neither TensorFlow nor torch to produce event files that TensorBoard reads
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
 import socket
@@ -27,10 +28,13 @@ class MetricsCSV:
         self.columns: list[str] = []
         if self.path.exists() and keep_until_iteration is not None:
             with open(self.path, newline="") as f:
-                reader = csv.DictReader(f)
-                self.columns = list(reader.fieldnames or [])
-                # rows past the checkpoint were written by a run that died before its next checkpoint
-                self.rows = [r for r in reader if int(r["iteration"]) < keep_until_iteration]
+                text = f.read()
+            if text and not text.endswith("\n"):
+                text = text[:text.rfind("\n") + 1]  # a line cut by a kill or a full disk: never a row
+            reader = csv.DictReader(io.StringIO(text, newline=""))
+            self.columns = list(reader.fieldnames or [])
+            # rows past the checkpoint were written by a run that died before its next checkpoint
+            self.rows = [r for r in reader if _complete(r) and int(r["iteration"]) < keep_until_iteration]
         self._rewrite()
 
     def append(self, rows: Iterable[Mapping[str, Any]]) -> None:
@@ -51,6 +55,15 @@ class MetricsCSV:
             writer.writeheader()
             writer.writerows(self.rows)
         os.replace(tmp, self.path)
+
+
+def _complete(row: Mapping[str, Any]) -> bool:
+    """A whole row: no cell missing or extra (a torn line has fewer), an integer iteration, and the cells
+    every trainer row sets (group, env_steps) set."""
+    if None in row or any(v is None for v in row.values()):
+        return False
+    keys = ["iteration", *(k for k in ("group", "env_steps") if k in row)]
+    return all(str(row[k]).strip().lstrip("-").isdigit() for k in keys)
 
 
 def format_value(value: Any) -> Any:
@@ -115,6 +128,70 @@ def _event(wall_time: float, step: int, *, file_version: str | None = None,
                           for tag, v in scalars.items())
         msg += _bytes_field(5, values)
     return msg
+
+
+def _records(data: bytes) -> Iterable[tuple[int, bytes]]:
+    """(end offset, event bytes) of each whole TFRecord with good checksums; stops at the first torn one."""
+    pos = 0
+    while pos + 12 <= len(data):
+        header = data[pos:pos + 8]
+        (n,) = struct.unpack("<Q", header)
+        end = pos + 12 + n + 4
+        if (struct.unpack("<I", data[pos + 8:pos + 12])[0] != _masked_crc(header) or end > len(data)
+                or struct.unpack("<I", data[end - 4:end])[0] != _masked_crc(data[pos + 12:end - 4])):
+            return
+        yield end, data[pos + 12:end - 4]
+        pos = end
+
+
+def _event_step(event: bytes) -> int:
+    """The ``step`` field (2, varint) of an Event protobuf; 0 when it has none."""
+    pos = 0
+    while pos < len(event):
+        key, pos = _read_varint(event, pos)
+        number, wire = key >> 3, key & 7
+        if wire == 0:
+            value, pos = _read_varint(event, pos)
+            if number == 2:
+                return value
+        elif wire == 1:
+            pos += 8
+        elif wire == 5:
+            pos += 4
+        elif wire == 2:
+            size, pos = _read_varint(event, pos)
+            pos += size
+        else:
+            break
+    return 0
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while pos < len(data):
+        byte = data[pos]
+        pos += 1
+        value |= (byte & 0x7F) << shift
+        shift += 7
+        if not byte & 0x80:
+            break
+    return value, pos
+
+
+def truncate_events(logdir: str | os.PathLike, max_step: int) -> None:
+    """Cut the event files in ``logdir`` to the events of steps <= ``max_step`` (and drop a torn last record):
+    after a resume from the checkpoint at ``max_step`` env steps, the steps a dead run logged past it would
+    otherwise show twice in TensorBoard."""
+    for path in sorted(Path(logdir).glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        keep = 0
+        for end, event in _records(data):
+            if _event_step(event) > max_step:
+                break
+            keep = end
+        if keep < len(data):
+            with open(path, "r+b") as f:
+                f.truncate(keep)
 
 
 class TensorBoardWriter:

@@ -9,7 +9,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import signal
+import sys
+import threading
 import time
+import tracemalloc
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -17,15 +21,17 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 
-from mlsh_core import checkpoint, registry, schedule
+from mlsh_core import checkpoint, registry, rundir, schedule
 from mlsh_core.group import Group, GroupResult
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
-from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
+from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value, truncate_events
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
 from mlsh_core.views import SWITCH_MODES, View
 
 CHECKPOINT_NAME = "checkpoint.mlsh"
+MAX_SEED = 2**63 - 1
+MEMORY_FRACTION = 0.8  # of the memory available now that a run's layout may need
 
 
 @dataclass
@@ -68,9 +74,11 @@ class RunConfig:
         for name in ("num_subs", "macro_duration", "warmup", "joint", "rollout_steps", "groups",
                      "envs_per_group", "total_steps", "checkpoint_every"):
             value = getattr(cfg, name)
-            if not isinstance(value, int) or value < 1:
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0.0 <= cfg.random_choice_prob <= 1.0:
+        if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed <= MAX_SEED:
+            raise ValueError(f"seed must be an integer in 0..{MAX_SEED}, got {cfg.seed!r}")
+        if not isinstance(cfg.random_choice_prob, (int, float)) or not 0.0 <= cfg.random_choice_prob <= 1.0:
             raise ValueError(f"random_choice_prob must be in [0, 1], got {cfg.random_choice_prob}")
         if cfg.switch_mode not in SWITCH_MODES:
             raise ValueError(f"switch_mode must be one of {', '.join(SWITCH_MODES)}, got {cfg.switch_mode!r}")
@@ -83,27 +91,113 @@ class RunConfig:
 
 
 class TrainingError(RuntimeError):
-    """Training stopped (non-finite reward or loss); the last good checkpoint is untouched."""
+    """Training stopped (non-finite reward or loss); the message says which checkpoint is kept."""
+
+
+class Interrupted(Exception):
+    """Training was stopped by Ctrl-C (SIGINT); the message says which checkpoint is kept."""
+
+
+class EnvironmentFault(OSError):
+    """The machine refused a write (disk full, permission, read-only); the message says what is kept."""
 
 
 def build_tasks(cfg: RunConfig) -> TaskDistribution:
-    return registry.load_task(cfg.task)(**cfg.task_opts)
+    """The task distribution with its env options; ValueError names options its envs do not take."""
+    cls = registry.load_task(cfg.task)
+    if not isinstance(cfg.task_opts, dict):
+        raise ValueError(f"task options must be a mapping of KEY to VALUE, got {cfg.task_opts!r}")
+    try:
+        tasks = cls(**cfg.task_opts)
+        if cfg.task_opts:  # env options reach the env only when it is made: make one now to check them
+            tasks.make_env().close()
+    except TypeError as exc:
+        raise ValueError(f"task {cfg.task!r} does not take the option(s) {cfg.task_opts}: {exc}") from exc
+    return tasks
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available now (Linux /proc/meminfo), or None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _state_bytes(obj: Any) -> int:
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if isinstance(obj, dict):
+        return sum(_state_bytes(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return sum(_state_bytes(v) for v in obj)
+    return 8
+
+
+LEARNER_OVERHEAD = 256 * 1024  # a learner's objects beyond its arrays (modules, optimizer), a rough floor
+ENV_OVERHEAD = 64 * 1024  # an env's objects beyond what tracemalloc sees (a rough floor)
+
+
+def memory_estimate(cfg: RunConfig, env_bytes: int, master_bytes: int, sub_bytes: int, obs_size: int,
+                    act_size: int) -> dict[str, int]:
+    """Bytes a run's layout needs, by part: its envs, one iteration's rollout (buffers plus the views cut
+    from them) and its learners (K sub-policies and G masters)."""
+    envs = cfg.groups * cfg.envs_per_group
+    rows = envs * -(-cfg.rollout_steps // cfg.envs_per_group)
+    return {"envs": envs * max(env_bytes, ENV_OVERHEAD),
+            "rollouts": 3 * rows * (8 * (obs_size + act_size) + 64),
+            "learners": cfg.num_subs * (sub_bytes + LEARNER_OVERHEAD) + cfg.groups * (master_bytes + LEARNER_OVERHEAD)}
+
+
+def _gib(n: float) -> str:
+    return f"{n / 2**30:.3g} GiB"
 
 
 class MetaTrainer:
     def __init__(self, cfg: RunConfig, out: str | Path | None = None) -> None:
+        """Check every setting and build the run (nothing is written: ``train`` writes into ``out``).
+        ValueError names a bad setting, and a layout that needs more memory than the machine has."""
         self.tasks = build_tasks(cfg)
         self.cfg = cfg = cfg.resolved(self.tasks)
         self.out = Path(out) if out is not None else None
         self.master_cls = registry.load_learner(cfg.master)
         self.sub_cls = registry.load_learner(cfg.sub)
+        for cls, role, opts in ((self.master_cls, "master", cfg.master_opts), (self.sub_cls, "sub", cfg.sub_opts)):
+            if not isinstance(opts, dict):
+                raise ValueError(f"{role} options must be a mapping of KEY to VALUE, got {opts!r}")
+            cls.check_options(role, opts)
         probe = self.tasks.make_env()
+        tracing = not tracemalloc.is_tracing()
+        if tracing:
+            tracemalloc.start()
+        try:  # the second env: the first one also paid for imports and registrations
+            before = tracemalloc.get_traced_memory()[0]
+            tracemalloc.reset_peak()
+            self.tasks.make_env().close()
+            env_bytes = tracemalloc.get_traced_memory()[1] - before
+        finally:
+            if tracing:
+                tracemalloc.stop()
         self.obs_space, self.act_space = probe.observation_space, probe.action_space
         probe.close()
         self.master_space = gym.spaces.Discrete(cfg.num_subs)
         check_learner_fits(self.master_cls, "master", self.master_space)
         check_learner_fits(self.sub_cls, "sub", self.act_space)
         check_same_spaces(self.tasks, np.random.default_rng(cfg.seed))
+        self.iteration = 0
+        self.env_steps = 0
+        self.last_checkpoint: tuple[int, int] | None = None  # (iteration, env steps) of the checkpoint on disk
+        self._checkpoint_stat: tuple[int, int, int] | None = None  # the checkpoint file this run was loaded from
+        self._stop_requested = False
+        # one master and one sub-policy first: they check the options against the spaces, and measure
+        # what a learner of each role holds, for the memory check before the whole layout is built
+        self._check_memory(env_bytes, 0, 0)  # a floor first, before building learners of a huge layout
+        self._check_memory(env_bytes, self._probe_bytes(self.make_master(0, 0)),
+                           self._probe_bytes(self.make_sub(0, 0)))
         # one seed sequence for the whole run: groups and sub-policies get independent streams
         root = np.random.SeedSequence(cfg.seed)
         group_seeds, sub_seeds, task_seed = root.spawn(3)
@@ -118,9 +212,22 @@ class MetaTrainer:
                   switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
                   seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler)
             for g, s in enumerate(group_seeds.spawn(cfg.groups))]
-        self.iteration = 0
-        self.env_steps = 0
-        self.make_master(0, 0)  # masters are built per task, later: a bad master option fails here, before training
+
+    @staticmethod
+    def _probe_bytes(learner: Learner) -> int:
+        return _state_bytes(learner.state())
+
+    def _check_memory(self, env_bytes: int, master_bytes: int, sub_bytes: int) -> None:
+        c = self.cfg
+        parts = memory_estimate(c, env_bytes, master_bytes, sub_bytes, int(np.prod(self.obs_space.shape)),
+                                int(np.prod(self.act_space.shape or (1,))))
+        need, have = sum(parts.values()), available_memory()
+        if have is not None and need > MEMORY_FRACTION * have:
+            detail = ", ".join(f"{k} {_gib(v)}" for k, v in parts.items())
+            raise ValueError(f"this layout needs about {_gib(need)} ({detail}) with groups={c.groups} "
+                             f"(--groups), envs_per_group={c.envs_per_group} (--envs-per-group), num_subs="
+                             f"{c.num_subs} (--num-subs), rollout_steps={c.rollout_steps} (--rollout-steps), but "
+                             f"{_gib(have)} is available; lower them")
 
     # -- learners ---------------------------------------------------------------------------------
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:
@@ -149,9 +256,9 @@ class MetaTrainer:
             if views:
                 sub_metrics[k] = sub.update(View.concatenate(views))
         for r in results:
-            _check_finite(r.master_metrics, f"master of group {r.group}")
+            _check_finite(r.master_metrics, f"master of group {r.group}", self.master_cls.spec.diagnostics)
         for k, m in enumerate(sub_metrics):
-            _check_finite(m, f"sub-policy {k}")
+            _check_finite(m, f"sub-policy {k}", self.sub_cls.spec.diagnostics)
         self.iteration += 1
         self.env_steps += sum(r.env_steps for r in results)
         return results, sub_metrics
@@ -180,17 +287,53 @@ class MetaTrainer:
     def save(self) -> None:
         assert self.out is not None
         checkpoint.save(self.out / CHECKPOINT_NAME, self.state())
+        self.last_checkpoint = (self.iteration, self.env_steps)
+
+    @staticmethod
+    def _stat(path: Path) -> tuple[int, int, int]:
+        st = path.stat()
+        return st.st_ino, st.st_size, st.st_mtime_ns
 
     @classmethod
     def from_checkpoint(cls, run_dir: str | Path, **overrides: Any) -> "MetaTrainer":
+        """The run in ``run_dir`` at its checkpoint; CheckpointError names what is wrong with it (its settings,
+        its layout, or parameters that are not finite numbers of the learners' shapes)."""
         run_dir = Path(run_dir)
-        state = checkpoint.load(run_dir / CHECKPOINT_NAME)
+        path = run_dir / CHECKPOINT_NAME
+        state = checkpoint.load(path)
+        stat = cls._stat(path)
+        bad = lambda why: checkpoint.CheckpointError(f"checkpoint {path} {why}; resume from an intact mlsh checkpoint")  # noqa: E731
+        config = state.get("config")
+        if not isinstance(config, dict):
+            raise bad("has no config")
         try:
-            cfg = RunConfig(**{**state["config"], **overrides})
+            cfg = RunConfig(**{**config, **overrides})
         except TypeError as exc:
-            raise checkpoint.CheckpointError(f"checkpoint in {run_dir} has an incompatible config: {exc}") from exc
-        trainer = cls(cfg, run_dir)
-        trainer.load_state(state)
+            raise bad(f"has an incompatible config ({exc})") from exc
+        try:
+            trainer = cls(cfg, run_dir)
+        except ValueError as exc:
+            raise bad(f"has settings this version refuses ({exc})") from exc
+        c = trainer.cfg
+        for key, n in (("subs", c.num_subs), ("groups", c.groups)):
+            if not isinstance(state.get(key), list) or len(state[key]) != n:
+                have = len(state[key]) if isinstance(state.get(key), list) else "no"
+                trainer.close()
+                raise bad(f"holds {have} {key} but its config says {n}")
+        shapes = {k: v.shape for k, v in trainer.subs[0].parameters().items()}
+        try:
+            trainer.load_state(state)
+            if not (isinstance(trainer.iteration, int) and trainer.iteration >= 0 and trainer.env_steps >= 0):
+                raise ValueError(f"iteration {trainer.iteration} and env_steps {trainer.env_steps} must be >= 0")
+            learners = [("sub-policy", k, s, shapes) for k, s in enumerate(trainer.subs)]
+            learners += [("master of group", g.index, g.master, None) for g in trainer.groups if g.master is not None]
+            for who, index, learner, want in learners:
+                _check_parameters(learner.parameters(), want, f"{who} {index}")
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            trainer.close()
+            raise bad(f"has a state this run cannot use ({type(exc).__name__}: {exc})") from exc
+        trainer.last_checkpoint = (trainer.iteration, trainer.env_steps)
+        trainer._checkpoint_stat = stat
         return trainer
 
     def close(self) -> None:
@@ -198,30 +341,77 @@ class MetaTrainer:
             g.close()
 
     # -- the loop ---------------------------------------------------------------------------------
-    def train(self, on_iteration: Callable[[list[dict[str, Any]]], None] | None = None) -> None:
-        """Iterate until ``total_steps`` env steps in all, logging and checkpointing into ``out``."""
+    def kept(self) -> str:
+        """What is true about the checkpoint on disk, for the message of a run that stops early."""
+        if self.out is None:
+            return "no checkpoint is written (no run folder)"
+        if self.last_checkpoint is None:
+            return (f"no checkpoint was written yet (the first comes at iteration {self.cfg.checkpoint_every}); "
+                    "nothing to resume")
+        it, steps = self.last_checkpoint
+        return (f"the checkpoint of iteration {it} ({steps} env steps) in {self.out} is kept; continue with "
+                f"'mlsh --resume {self.out}'")
+
+    def train(self, on_iteration: Callable[[list[dict[str, Any]]], None] | None = None,
+              overwrite: bool = False) -> None:
+        """Iterate until ``total_steps`` env steps in all, logging and checkpointing into ``out``, which this
+        process locks. A new run refuses a folder holding a run unless ``overwrite`` (RunFolderError).
+        Ctrl-C stops after the current iteration with a checkpoint (a second one at once) and raises
+        Interrupted; a refused write raises EnvironmentFault; a non-finite loss raises TrainingError."""
+        if self.out is None:
+            return self._train(on_iteration)
+        with rundir.locked(self.out):
+            checkpoint.remove_orphans(self.out)
+            if self._checkpoint_stat is None:
+                found = rundir.holds_run(self.out)
+                if found and not overwrite:
+                    raise rundir.RunFolderError(f"{self.out} holds a run ({', '.join(found)}); continue it with "
+                                                "--resume, or replace it with --overwrite")
+                rundir.clear_run(self.out)
+            elif self._stat(self.out / CHECKPOINT_NAME) != self._checkpoint_stat:
+                raise rundir.RunFolderError(f"the checkpoint in {self.out} was rewritten by another process after "
+                                            "this one read it; resume again")
+            try:
+                self._train(on_iteration)
+            except OSError as exc:
+                if exc.errno not in rundir.FAULT_ERRNOS:
+                    raise
+                raise EnvironmentFault(exc.errno, f"{exc.strerror} ({exc.filename or self.out}); {self.kept()}") from exc
+
+    def _interrupt(self, signum: int, frame: Any) -> None:
+        if self._stop_requested:
+            raise KeyboardInterrupt
+        self._stop_requested = True
+        print("\n[mlsh] stopping after this iteration with a checkpoint (Ctrl-C again to stop now)",
+              file=sys.stderr, flush=True)
+
+    def _train(self, on_iteration: Callable[[list[dict[str, Any]]], None] | None) -> None:
         cfg = self.cfg
         csv_log = tb = None
         if self.out is not None:
-            self.out.mkdir(parents=True, exist_ok=True)
             (self.out / "config.json").write_text(json.dumps(cfg.to_json(), indent=2))
             csv_log = MetricsCSV(self.out / "metrics.csv", keep_until_iteration=self.iteration)
+            truncate_events(self.out / "tensorboard", self.env_steps)
             tb = TensorBoardWriter(self.out / "tensorboard")
         progress = Progress(cfg.total_steps, initial=min(self.env_steps, cfg.total_steps))
         start, start_steps = time.time(), self.env_steps
+        handler = None
+        if threading.current_thread() is threading.main_thread():
+            handler = signal.signal(signal.SIGINT, self._interrupt)
+        self._stop_requested = False
         try:
             while self.env_steps < cfg.total_steps:
                 before = self.env_steps
                 try:
                     results, sub_metrics = self.step()
                 except FloatingPointError as exc:
-                    raise TrainingError(f"training stopped at iteration {self.iteration}: {exc}; the last good "
-                                        f"checkpoint is kept") from exc
+                    raise TrainingError(f"training stopped at iteration {self.iteration}: {exc}; {self.kept()}") from exc
                 rows = self.rows(results, sub_metrics)
                 if csv_log is not None:
                     csv_log.append([{k: format_value(v) for k, v in r.items()} for r in rows])
                     tb.scalars(self.env_steps, _tb_scalars(rows, time.time() - start, self.env_steps - start_steps))
-                    if self.iteration % cfg.checkpoint_every == 0 or self.env_steps >= cfg.total_steps:
+                    if (self.iteration % cfg.checkpoint_every == 0 or self.env_steps >= cfg.total_steps
+                            or self._stop_requested):
                         tb.flush()
                         self.save()
                 if on_iteration is not None:
@@ -229,16 +419,37 @@ class MetaTrainer:
                 rets = [r["episode_return_mean"] for r in rows if not math.isnan(r["episode_return_mean"])]
                 progress.update(self.env_steps - before,
                                 f"iter {self.iteration} return {np.mean(rets) if rets else float('nan'):.2f}")
+                if self._stop_requested:
+                    raise Interrupted(f"stopped by Ctrl-C after iteration {self.iteration}; {self.kept()}")
+        except KeyboardInterrupt:
+            raise Interrupted(f"stopped by Ctrl-C in iteration {self.iteration}; {self.kept()}") from None
         finally:
+            if handler is not None:
+                signal.signal(signal.SIGINT, handler)
             progress.close()
             if tb is not None:
                 tb.close()
 
 
-def _check_finite(metrics: dict[str, float], who: str) -> None:
-    bad = {k: v for k, v in metrics.items() if not math.isfinite(v)}
+def _check_finite(metrics: dict[str, float], who: str, diagnostics: tuple[str, ...] = ()) -> None:
+    """A non-finite loss (or any quantity that feeds an update) stops the run; a diagnostic does not."""
+    bad = {k: v for k, v in metrics.items() if k not in diagnostics and not math.isfinite(v)}
     if bad:
         raise FloatingPointError(f"non-finite loss from the {who}: {bad}")
+
+
+def _check_parameters(params: dict[str, np.ndarray], shapes: dict[str, tuple] | None, who: str) -> None:
+    """A learner's restored parameters must be finite numbers (of the fresh learner's shapes, where given)."""
+    if shapes is not None and set(params) != set(shapes):
+        raise ValueError(f"{who} has parameters {sorted(params)}, expected {sorted(shapes)}")
+    for name, value in params.items():
+        value = np.asarray(value)
+        if value.dtype.kind not in "fiu":
+            raise ValueError(f"{who} parameter {name} is {value.dtype}, not numbers")
+        if shapes is not None and value.shape != shapes[name]:
+            raise ValueError(f"{who} parameter {name} has shape {value.shape}, expected {shapes[name]}")
+        if not np.all(np.isfinite(value)):
+            raise ValueError(f"{who} parameter {name} is not finite")
 
 
 def _tb_scalars(rows: list[dict[str, Any]], wall: float, steps: int) -> dict[str, float]:

@@ -64,10 +64,10 @@ def test_list_shows_learners_and_tasks():
     (["--task", "nope"], "unknown task 'nope'; valid:"),
     (["--task", "moving_bandits", "--master", "nope"], "unknown learner 'nope'; valid:"),
     (["--task", "moving_bandits", "--master", "es"], "learner 'es' cannot be the master"),
-    (["--task", "moving_bandits", "--macro-duration", "0"], "macro_duration must be a positive integer"),
-    (["--task", "moving_bandits", "--num-subs", "-1"], "num_subs must be a positive integer"),
-    (["--task", "moving_bandits", "--warmup", "0"], "warmup must be a positive integer"),
-    (["--task", "moving_bandits", "--rollout-steps", "0"], "rollout_steps must be a positive integer"),
+    (["--task", "moving_bandits", "--macro-duration", "0"], "argument --macro-duration: must be an integer >= 1"),
+    (["--task", "moving_bandits", "--num-subs", "-1"], "argument --num-subs: must be an integer >= 1"),
+    (["--task", "moving_bandits", "--warmup", "0"], "argument --warmup: must be an integer >= 1"),
+    (["--task", "moving_bandits", "--rollout-steps", "0"], "argument --rollout-steps: must be an integer >= 1"),
     (["--task", "moving_bandits", "--master-opt", "nonsense=1"], "unknown option"),
     (["--task", "moving_bandits", "--master-opt", "novalue"], "KEY=VALUE"),
 ])
@@ -91,11 +91,8 @@ def test_version_and_subcommand_help(capsys):
     from mlsh_core import __version__
     from mlsh_core.cli import main
 
-    with pytest.raises(SystemExit) as exc:
-        main(["--version"])
-    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"mlsh {__version__}"
-    with pytest.raises(SystemExit):
-        main(["train", "--help"])
+    assert main(["--version"]) == 0 and capsys.readouterr().out.strip() == f"mlsh {__version__}"
+    assert main(["train", "--help"]) == 0
     assert "--macro-duration N" in capsys.readouterr().out
 
 
@@ -126,11 +123,11 @@ def test_an_error_during_training_keeps_its_traceback(monkeypatch, tmp_path):
         cli.main(["--task", "moving_bandits", *TINY, "--total-steps", "400", "--out", str(tmp_path / "run")])
 
 
-def test_resume_refuses_settings_other_than_total_steps(tmp_path, capsys):
+def test_resume_of_a_folder_without_a_checkpoint_is_refused(tmp_path, capsys):
     from mlsh_core.cli import main
 
     assert main(["--resume", str(tmp_path), "--seed", "3"]) == 2
-    assert "only --total-steps may change, got --seed" in capsys.readouterr().err
+    assert "no checkpoint at" in capsys.readouterr().err
 
 
 def test_list_columns_are_aligned_and_options_are_described(capsys):
@@ -160,9 +157,9 @@ def test_a_builtin_without_its_extra_is_listed_as_not_installed():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--master-opt", "clip_coef=x"], "option clip_coef of learner 'ppo-torch' must be a number"),
+    (["--master-opt", "clip_coef=x"], "option clip_coef of learner 'ppo-torch' (master) must be a finite number"),
     (["--sub-opt", "normalize_obs=3"], "must be true or false"),
-    (["--eval-iterations", "0"], "--eval-iterations must be >= 1"),
+    (["--eval-iterations", "0"], "argument --eval-iterations: must be an integer >= 1"),
 ])
 def test_bad_option_values_are_refused_before_training(args, message, capsys, tmp_path):
     from mlsh_core.cli import main

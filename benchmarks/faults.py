@@ -4,12 +4,13 @@
    finished run is compared with an uninterrupted one (metrics.csv byte for byte, the final checkpoint).
 2. Byte flips and truncations of a checkpoint: each damaged file either loads the same state or is
    refused by ``mlsh --resume`` with exit 2 and one line.
-3. Disk full mid-run: the run folder on a small tmpfs (needs root and ``mount -t tmpfs``); the run must
-   stop with exit 74 and a loadable checkpoint, and a resume once space is free must finish identically.
+3. Disk full mid-run: the run folder on a tmpfs (needs root and ``mount -t tmpfs``), filled to the last
+   byte after 10 iterations; the run must stop with exit 74 and a loadable checkpoint, and a resume once
+   space is free must finish identically.
 
 Targets: 0 runs lost, 0 unloadable checkpoints, 0 tracebacks, final metrics identical.
 
-    python benchmarks/faults.py [--kills 20] [--damages 200] [--seed 0]
+    python benchmarks/faults.py [--kills 20] [--damages 200] [--seed 0] [--parts kills,damages,disk]
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ import numpy as np
 RUN = ["--task", "moving_bandits", "--groups", "2", "--envs-per-group", "4", "--rollout-steps", "40",
        "--warmup", "2", "--joint", "1", "--checkpoint-every", "1", "--seed", "3"]
 STEPS = 4000  # 50 iterations
+FILL_AFTER = 10  # iterations before the disk is filled
 SLOW_FSYNC = 0.25  # seconds a child waits after each checkpoint fsync, so that some kills land inside a write
 
 
@@ -178,33 +180,40 @@ def damages(root: Path, ref: Path, n: int, rng: random.Random) -> dict[str, obje
 # ---- 3. disk full --------------------------------------------------------------------------------------------
 
 def disk_full(root: Path, ref: Path) -> dict[str, object]:
+    """The run on a tmpfs that is filled to the last byte once the run has done FILL_AFTER iterations."""
     from mlsh_core import checkpoint
 
     mnt = root / "tmpfs"
     mnt.mkdir()
-    ckpt = (ref / "checkpoint.mlsh").stat().st_size
-    size = 4 * ckpt  # room for two checkpoints (old + tmp) and the logs for a while, then full
+    size = 16 * 2**20
     res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)], capture_output=True,
                          text=True)
     if res.returncode != 0:
         return {"skipped": f"mount -t tmpfs failed: {res.stderr.strip()}"}
     try:
-        filler = mnt / "filler"
-        filler.write_bytes(b"\0" * int(1.6 * ckpt))
-        out = mnt / "run"
-        code, err = finish(mlsh(*RUN, "--total-steps", str(STEPS), "--out", str(out)))
+        out, filler = mnt / "run", mnt / "filler"
+        proc = mlsh(*RUN, "--total-steps", str(STEPS), "--out", str(out))
+        while proc.poll() is None and (not (out / "metrics.csv").exists()
+                                       or len((out / "metrics.csv").read_text().splitlines()) < 1 + 2 * FILL_AFTER):
+            time.sleep(0.05)
+        with open(filler, "wb") as f:  # fill the disk
+            with contextlib.suppress(OSError):
+                while True:
+                    f.write(b"\0" * 65536)
+                    f.flush()
+        code, err = finish(proc)
         last = err.strip().splitlines()[-1] if err.strip() else ""
-        stats = {"tmpfs bytes": size, "exit status when full": code, "tracebacks": int("Traceback" in err),
-                 "one-line message": last.startswith("mlsh: error:"), "message": last[:150]}
+        stats = {"tmpfs": f"{size // 2**20} MiB, filled after iteration {FILL_AFTER}", "exit status when full": code,
+                 "tracebacks": int("Traceback" in err), "one-line message": last.startswith("mlsh: error:"),
+                 "message": last[:150]}
         try:
-            at = checkpoint.load(out / "checkpoint.mlsh")["env_steps"]
+            stats["checkpoint at env steps"] = checkpoint.load(out / "checkpoint.mlsh")["env_steps"]
             stats["checkpoint loadable"] = True
-            stats["checkpoint at env steps"] = at
         except checkpoint.CheckpointError:
             stats["checkpoint loadable"] = False
         filler.unlink()
         code, err = finish(mlsh("--resume", str(out), "--total-steps", str(STEPS)))
-        stats["resume exit"] = code
+        stats["resume exit (space freed)"] = code
         stats["tracebacks"] += "Traceback" in err
         stats["final metrics.csv identical"] = (out / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
         stats["final checkpoint identical"] = states_equal(checkpoint.load(out / "checkpoint.mlsh"),
@@ -226,7 +235,9 @@ def main() -> None:
     p.add_argument("--kills", type=int, default=20)
     p.add_argument("--damages", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--parts", default="kills,damages,disk", help="comma-separated subset of kills,damages,disk")
     args = p.parse_args()
+    parts = set(args.parts.split(","))
     rng = random.Random(args.seed)
     start = time.time()
     with tempfile.TemporaryDirectory(prefix="mlsh-faults-") as tmp:
@@ -234,10 +245,13 @@ def main() -> None:
         ref = reference(root)
         print(f"config: mlsh {' '.join(RUN)} --total-steps {STEPS}; uninterrupted reference in {time.time() - start:.0f}s",
               flush=True)
-        print(table(f"kill -9 ({args.kills} tries, each followed by --resume)", kills(root, ref, args.kills, rng)),
-              flush=True)
-        print(table(f"damaged checkpoints ({args.damages})", damages(root, ref, args.damages, rng)), flush=True)
-        print(table("disk full (tmpfs)", disk_full(root, ref)), flush=True)
+        if "kills" in parts:
+            print(table(f"kill -9 ({args.kills} tries, each followed by --resume)", kills(root, ref, args.kills, rng)),
+                  flush=True)
+        if "damages" in parts:
+            print(table(f"damaged checkpoints ({args.damages})", damages(root, ref, args.damages, rng)), flush=True)
+        if "disk" in parts:
+            print(table("disk full (tmpfs)", disk_full(root, ref)), flush=True)
     print(f"total {time.time() - start:.0f}s")
 
 

@@ -65,8 +65,8 @@ def integer(low: int, high: int | None = None) -> Any:
         except ValueError:
             raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
         if value < low or (high is not None and value > high):
-            raise argparse.ArgumentTypeError(f"must be an integer {f'in {low}..{high}' if high is not None else f'>= {low}'}"
-                                             f", got {text}")
+            valid = f"in {low}..{high}" if high is not None else f">= {low}"
+            raise argparse.ArgumentTypeError(f"must be an integer {valid}, got {text}")
         return value
     parse.__name__ = "integer"
     return parse
@@ -195,7 +195,8 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--group", type=integer(0), default=0, help="whose master and task to play (default group %(default)s)")
     p.add_argument("--seed", type=SEED, default=0, help="seed of the episode (and of the task, for another task)")
     p.add_argument("--max-steps", type=POSITIVE, help="stop the episode after this many steps (default: its length)")
-    p.add_argument("--fps", type=number(0.0, MAX_FPS, open_low=True), default=render.FPS, help="frames per second of the video (default %(default)s)")
+    p.add_argument("--fps", type=number(0.0, MAX_FPS, open_low=True), default=render.FPS,
+                   help="frames per second of the video (default %(default)s)")
     p.add_argument("--episodes", type=integer(1, MAX_EPISODES), default=render.PICTURE_EPISODES,
                    help="forced episodes per sub-policy in a picture (default %(default)s)")
     p.add_argument("--out", type=nonempty, help=f"FILE{'|'.join(render.VIDEO_SUFFIXES)} (video) or "
@@ -364,9 +365,8 @@ def _eval_after_training(args: argparse.Namespace) -> list[str] | None:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from mlsh_core.evaluation import evaluate, format_eval, write_eval
-    from mlsh_core.trainer import MetaTrainer, build_tasks
-
     from mlsh_core.rundir import check_output_folder
+    from mlsh_core.trainer import MetaTrainer, build_tasks
 
     out = Path(args.out or args.run)
     with usage_errors():

@@ -9,8 +9,8 @@ import csv
 import json
 import math
 from dataclasses import dataclass
-from typing import Any
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 

@@ -33,8 +33,8 @@ def check_output_folder(folder: str | os.PathLike, flag: str) -> None:
     for parent in [folder, *folder.parents]:
         if parent.exists():
             if not parent.is_dir():
-                raise RunFolderError(f"{flag} {folder} is {'a file' if parent == folder else f'under a file ({parent})'}; "
-                                     "give a folder")
+                what = "a file" if parent == folder else f"under a file ({parent})"
+                raise RunFolderError(f"{flag} {folder} is {what}; give a folder")
             if not os.access(parent, os.W_OK | os.X_OK):
                 raise RunFolderError(f"{flag} {folder}: cannot write in {parent} (permission denied)")
             return

@@ -302,7 +302,10 @@ class MetaTrainer:
         path = run_dir / CHECKPOINT_NAME
         state = checkpoint.load(path)
         stat = cls._stat(path)
-        bad = lambda why: checkpoint.CheckpointError(f"checkpoint {path} {why}; resume from an intact mlsh checkpoint")  # noqa: E731
+
+        def bad(why: str) -> checkpoint.CheckpointError:
+            return checkpoint.CheckpointError(f"checkpoint {path} {why}; resume from an intact mlsh checkpoint")
+
         config = state.get("config")
         if not isinstance(config, dict):
             raise bad("has no config")
@@ -376,7 +379,8 @@ class MetaTrainer:
             except OSError as exc:
                 if exc.errno not in rundir.FAULT_ERRNOS:
                     raise
-                raise EnvironmentFault(exc.errno, f"{exc.strerror} ({exc.filename or self.out}); {self.kept()}") from exc
+                where = exc.filename or self.out
+                raise EnvironmentFault(exc.errno, f"{exc.strerror} ({where}); {self.kept()}") from exc
 
     def _interrupt(self, signum: int, frame: Any) -> None:
         if self._stop_requested:
@@ -405,7 +409,8 @@ class MetaTrainer:
                 try:
                     results, sub_metrics = self.step()
                 except FloatingPointError as exc:
-                    raise TrainingError(f"training stopped at iteration {self.iteration}: {exc}; {self.kept()}") from exc
+                    raise TrainingError(f"training stopped at iteration {self.iteration}: {exc}; "
+                                        f"{self.kept()}") from exc
                 rows = self.rows(results, sub_metrics)
                 if csv_log is not None:
                     csv_log.append([{k: format_value(v) for k, v in r.items()} for r in rows])

@@ -15,6 +15,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import shutil
 import sys
 import textwrap
@@ -531,6 +532,8 @@ def format_options(name: str) -> list[str]:
     help_ = cls.spec.option_help
     for line, k in zip(table, ["", *names]):
         meaning = "meaning" if not k else help_.get(k, "(not described by the learner)")
+        if k in cls.spec.option_ranges:
+            meaning += f" (valid: {cls.spec.option_ranges[k].describe()})"
         wrapped = textwrap.wrap(meaning, width - lead) or [""]
         lines.append(line.ljust(lead) + wrapped[0])
         lines.extend(" " * lead + more for more in wrapped[1:])
@@ -580,6 +583,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mlsh: stopped by Ctrl-C", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of stdout went away ('mlsh list | head'): nothing left to say
+        with contextlib.suppress(OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:  # a full disk, a permission or a read-only file system: the machine, not mlsh
         if exc.errno not in FAULT_ERRNOS:
             raise

@@ -35,7 +35,7 @@ def test_es_is_a_sub_policy_learner_for_discrete_and_box():
     check_learner_fits(ES, "sub", gym.spaces.Box(-1, 1, (2,)))
     with pytest.raises(ValueError, match="'es' cannot be the master"):
         check_learner_fits(ES, "master", gym.spaces.Discrete(3))
-    with pytest.raises(ValueError, match="fitness must be one of"):
+    with pytest.raises(ValueError, match="option fitness of learner .es. .sub. must be one of"):
         make(fitness="nope")
 
 

@@ -370,7 +370,8 @@ class MetaTrainer:
                 if found and not overwrite:
                     raise rundir.RunFolderError(f"{self.out} holds a run ({', '.join(found)}); continue it with "
                                                 "--resume, or replace it with --overwrite")
-                rundir.clear_run(self.out)
+                if found:
+                    rundir.clear_run(self.out)
             elif self._stat(self.out / CHECKPOINT_NAME) != self._checkpoint_stat:
                 raise rundir.RunFolderError(f"the checkpoint in {self.out} was rewritten by another process after "
                                             "this one read it; resume again")

@@ -173,7 +173,8 @@ class PPOJax(Learner):
                        act_extras=("value",), view_extras=("advantages",),
                        option_help={**ppo_common.OPTION_HELP,
                                     "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax "
-                                                   "computation in the process); other values leave XLA as it is"})
+                                                   "computation in the process); other values leave XLA as it is"},
+                       option_ranges=ppo_common.OPTION_RANGES, diagnostics=ppo_common.DIAGNOSTICS)
 
     @classmethod
     def default_config(cls, role: str) -> dict[str, Any]:

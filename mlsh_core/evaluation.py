@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -109,9 +111,20 @@ def write_eval(result: EvalResult, out: Path, prefix: str = "eval") -> list[Path
             col = result.returns[:, i]
             w.writerow([i, f"{col.mean():.4f}", f"{col.std():.4f}", f"{col.min():.4f}", f"{col.max():.4f}",
                         "" if result.oracle is None else f"{result.oracle:.4f}"])
-    (out / f"{prefix}.json").write_text(json.dumps({"task": result.task_name, "tasks": result.tasks,
-                                                    "returns": result.returns.tolist(), **result.summary()}, indent=2))
+    data = {"task": result.task_name, "tasks": result.tasks, "returns": result.returns.tolist(), **result.summary()}
+    (out / f"{prefix}.json").write_text(json.dumps(_strict_json(data), indent=2, allow_nan=False))
     return [path, out / f"{prefix}.json"]
+
+
+def _strict_json(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as null: strict JSON readers reject the bare NaN Python writes."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_strict_json(v) for v in obj]
+    return obj
 
 
 def format_eval(result: EvalResult) -> str:

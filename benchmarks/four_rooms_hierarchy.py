@@ -1,4 +1,6 @@
-"""Four Rooms with a mixed hierarchy: a DQN master over ES sub-policies, against baselines. Prints a table.
+"""Uniform-goal Four Rooms (``four_rooms_uniform``) with a mixed hierarchy: a DQN master over ES
+sub-policies, against baselines. Prints a table. (The paper's Four Rooms, ``four_rooms``, is
+``python benchmarks/paper.py four_rooms``.)
 
 Meta-trains ``--master dqn --sub es`` (and ``--master ppo-torch --sub ppo-torch``) with the paper's Four
 Rooms settings (K=4, N=25, W=20, U=30, D=2000, G=8 groups of 20 envs), then on 20 unseen goals with φ
@@ -35,7 +37,7 @@ def train_and_eval(master: str, sub: str, total_steps: int, seed: int, sub_opts:
     """Meta-train (``total_steps`` 0: φ at its initialisation), then evaluate the fresh ``master``, a random
     master and, if given, ``other_master`` on the same frozen φ."""
     start = time.time()
-    trainer = MetaTrainer(RunConfig(task="four_rooms", master=master, sub=sub, total_steps=max(total_steps, 1),
+    trainer = MetaTrainer(RunConfig(task="four_rooms_uniform", master=master, sub=sub, total_steps=max(total_steps, 1),
                                     seed=seed, sub_opts=sub_opts))
     if total_steps > 0:
         trainer.train()
@@ -62,7 +64,7 @@ def train_and_eval(master: str, sub: str, total_steps: int, seed: int, sub_opts:
 def flat_from_scratch(iterations: int, seed: int) -> dict:
     """(b): a PPO policy from scratch on each unseen goal, W iterations of D steps (the fresh master's budget)."""
     from mlsh_learners.ppo_torch import PPOTorch
-    from mlsh_envs.four_rooms import FourRoomsTasks
+    from mlsh_envs.four_rooms import FourRoomsUniformTasks as FourRoomsTasks
 
     tasks = FourRoomsTasks()
     d = tasks.defaults
@@ -88,7 +90,7 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(1)
-    from mlsh_envs.four_rooms import FourRoomsTasks
+    from mlsh_envs.four_rooms import FourRoomsUniformTasks as FourRoomsTasks
 
     W, oracle = FourRoomsTasks.defaults.warmup, FourRoomsTasks().oracle_return()
     rows: dict[str, dict] = {}
@@ -107,7 +109,7 @@ def main() -> None:
         rows["dqn master, ppo φ"] = {"curve": r["other_curve"], "eval_s": r["other_s"]}
     rows["(b) flat PPO from scratch"] = flat_from_scratch(W, a.seed)
 
-    print(f"Four Rooms, seed {a.seed}: meta-training {a.total_steps} env steps per hierarchy (paper settings "
+    print(f"Uniform-goal Four Rooms, seed {a.seed}: meta-training {a.total_steps} env steps per hierarchy (paper settings "
           f"K=4 N=25 W=20 U=30 D=2000 G=8 E=20); eval: {EVAL_TASKS} unseen goals (seed {EVAL_SEED}), φ frozen, "
           f"a fresh master (or flat policy) trained {W} iterations x 2000 steps = {W * 2000} env steps per goal; "
           f"oracle {oracle:.2f}")

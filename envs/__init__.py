@@ -1,4 +1,4 @@
-"""The 2D task environments of MLSH: Moving Bandits, Key-Door, Four Rooms.
+"""The 2D task environments of MLSH: Moving Bandits, Key-Door, Four Rooms (the paper's and a uniform-goal variant).
 
 Importing ``envs`` registers the gymnasium ids (each with a natively vectorised
 ``vector_entry_point`` with same-step autoreset) and exports ``TASKS``, the task distributions by
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from mlsh_envs.four_rooms import FourRoomsTasks
+from mlsh_envs.four_rooms import FourRoomsTasks, FourRoomsUniformTasks
 from mlsh_envs.key_door import KeyDoorTasks
 from mlsh_envs.moving_bandits import MovingBanditsTasks
 
@@ -16,6 +16,7 @@ _ENVS = {
     "mlsh/MovingBandits-v0": ("mlsh_envs.moving_bandits", "MovingBandits", 50),
     "mlsh/KeyDoor-v0": ("mlsh_envs.key_door", "KeyDoor", 100),
     "mlsh/FourRooms-v0": ("mlsh_envs.four_rooms", "FourRooms", 100),
+    "mlsh/FourRoomsUniform-v0": ("mlsh_envs.four_rooms", "FourRoomsUniform", 100),
 }
 
 for _id, (_module, _name, _steps) in _ENVS.items():
@@ -23,6 +24,7 @@ for _id, (_module, _name, _steps) in _ENVS.items():
         gym.register(id=_id, entry_point=f"{_module}:{_name}Env", vector_entry_point=f"{_module}:{_name}VectorEnv",
                      max_episode_steps=_steps)
 
-TASKS = {"moving_bandits": MovingBanditsTasks, "key_door": KeyDoorTasks, "four_rooms": FourRoomsTasks}
+TASKS = {"moving_bandits": MovingBanditsTasks, "key_door": KeyDoorTasks, "four_rooms": FourRoomsTasks,
+         "four_rooms_uniform": FourRoomsUniformTasks}
 
-__all__ = ["TASKS", "FourRoomsTasks", "KeyDoorTasks", "MovingBanditsTasks"]
+__all__ = ["TASKS", "FourRoomsTasks", "FourRoomsUniformTasks", "KeyDoorTasks", "MovingBanditsTasks"]

@@ -24,11 +24,11 @@ it was in control; or ``"episode"``, the env's whole return over the rollout (``
 ["env_return"]``, one episode at the paper's Four Rooms and Moving Bandits settings), whatever the
 other sub-policies did. The segment fitness is this sub-policy's own credit: the episode return also
 moves with the other K-1 sub-policies' perturbations in the same env and with how often the master
-picked each, noise that the antithetic difference does not cancel. Measured on Four Rooms in
-benchmarks/four_rooms_hierarchy.py (``--es-fitness episode``): 2.92 (segment) vs 1.86 (episode) at 5M
+picked each, noise that the antithetic difference does not cancel. Measured on uniform-goal Four Rooms
+(``four_rooms_uniform``) in benchmarks/four_rooms_hierarchy.py (``--es-fitness episode``): 2.92 (segment) vs 1.86 (episode) at 5M
 steps, one seed.
 
-What this learner does not achieve on Four Rooms (measured, see ``default_config``): meta-training
+What this learner does not achieve on uniform-goal Four Rooms (measured, see ``default_config``): meta-training
 adds little. After 5M steps a DQN master on the ES φ scores 2.92 (oracle 46.4), clearly above a random
 master on the same φ (0.71), but a DQN master on φ at its initialisation (random deterministic tabular
 sub-policies) already scores 2.05, and a flat PPO policy from scratch scores 17.8. The reward is one
@@ -60,7 +60,7 @@ class ES(Learner):
     def default_config(cls, role: str) -> dict[str, Any]:
         """Every hyperparameter, overridable by ``--sub-opt``.
 
-        Measured on Four Rooms (benchmarks/four_rooms_hierarchy.py, DQN master, 20 unseen goals, mean
+        Measured on uniform-goal Four Rooms (benchmarks/four_rooms_hierarchy.py, DQN master, 20 unseen goals, mean
         return over the fresh master's W=20 iterations; oracle 46.4): the previous defaults (2x32 tanh MLP,
         σ 0.02, lr 0.01, sampled actions) gave 1.18, the same as a random master; the defaults below give
         about 3 (random master on the same φ: 0.6-0.9). See the module docstring for what this does not fix.

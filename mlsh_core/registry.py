@@ -23,6 +23,7 @@ BUILTIN = {
         "moving_bandits": "mlsh_envs.moving_bandits:MovingBanditsTasks",
         "key_door": "mlsh_envs.key_door:KeyDoorTasks",
         "four_rooms": "mlsh_envs.four_rooms:FourRoomsTasks",
+        "four_rooms_uniform": "mlsh_envs.four_rooms:FourRoomsUniformTasks",
         "ant_twowalk": "mlsh_envs.ant:AntTwowalkTasks",
         "ant_maze": "mlsh_envs.ant:AntMazeTasks",
         "ant_obstacle": "mlsh_envs.ant:AntObstacleTasks",

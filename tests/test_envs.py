@@ -14,15 +14,17 @@ import mlsh_envs
 from mlsh_envs import four_rooms, key_door, moving_bandits
 from mlsh_core.tasks import TaskDistribution, check_same_spaces
 
-IDS = ["mlsh/MovingBandits-v0", "mlsh/KeyDoor-v0", "mlsh/FourRooms-v0"]
-NAMES = {"mlsh/MovingBandits-v0": "moving_bandits", "mlsh/KeyDoor-v0": "key_door", "mlsh/FourRooms-v0": "four_rooms"}
-LENGTH = {"mlsh/MovingBandits-v0": 50, "mlsh/KeyDoor-v0": 100, "mlsh/FourRooms-v0": 100}
-TASK = {"mlsh/MovingBandits-v0": 1, "mlsh/KeyDoor-v0": 1, "mlsh/FourRooms-v0": 62}
+FR, FRU = "mlsh/FourRooms-v0", "mlsh/FourRoomsUniform-v0"
+IDS = ["mlsh/MovingBandits-v0", "mlsh/KeyDoor-v0", FR, FRU]
+NAMES = {"mlsh/MovingBandits-v0": "moving_bandits", "mlsh/KeyDoor-v0": "key_door", FR: "four_rooms",
+         FRU: "four_rooms_uniform"}
+LENGTH = {"mlsh/MovingBandits-v0": 50, "mlsh/KeyDoor-v0": 100, FR: 100, FRU: 100}
+TASK = {"mlsh/MovingBandits-v0": 1, "mlsh/KeyDoor-v0": 1, FR: 68, FRU: 62}
 SAME_STEP = gym.vector.AutoresetMode.SAME_STEP
 
 
 def random_actions(env_id: str, steps: int, num_envs: int, seed: int = 0) -> np.ndarray:
-    n = 4 if env_id == "mlsh/FourRooms-v0" else 5
+    n = 4 if env_id in (FR, FRU) else 5
     return np.random.default_rng(seed).integers(n, size=(steps, num_envs))
 
 
@@ -61,7 +63,7 @@ def test_registration_is_idempotent_and_tasks_exported():
     import importlib
 
     importlib.reload(mlsh_envs)  # registering twice must not warn or fail
-    assert set(mlsh_envs.TASKS) == {"moving_bandits", "key_door", "four_rooms"}
+    assert set(mlsh_envs.TASKS) == {"moving_bandits", "key_door", "four_rooms", "four_rooms_uniform"}
     for name, cls in mlsh_envs.TASKS.items():
         assert issubclass(cls, TaskDistribution) and cls.name == name and cls.env_id in IDS
     d = mlsh_envs.TASKS["moving_bandits"].defaults
@@ -173,7 +175,7 @@ def test_same_step_autoreset_puts_the_final_obs_in_info(env_id):
     assert info["_final_info"].all()
     final = np.stack(info["final_obs"])
     assert final.dtype == np.float32 and final in vec.observation_space
-    if env_id == "mlsh/FourRooms-v0":
+    if env_id in (FR, FRU):
         np.testing.assert_array_equal(obs, first)  # the reset obs: one-hot of the start
         moved = np.abs(four_rooms.CELLS[final.argmax(1)] - four_rooms.CELLS[before.argmax(1)]).sum(1)
         assert (moved <= 1).all()  # the final obs follows the last observation, not the reset
@@ -246,17 +248,20 @@ def test_four_rooms_layout():
     assert four_rooms.WALLS[:, 0].all() and four_rooms.WALLS[:, -1].all()
     assert tuple(four_rooms.CELLS[62]) == (7, 9)  # Option-Critic's east doorway goal
     assert tuple(four_rooms.CELLS[four_rooms.START]) == four_rooms.START_CELL == (5, 5)
+    assert four_rooms.PAPER_START == 62  # the paper's start: the east hallway
+    # the paper's goals: cells of the bottom-right room (rows 8..11, cols 7..11)
+    assert all(8 <= four_rooms.CELLS[g][0] <= 11 and 7 <= four_rooms.CELLS[g][1] <= 11 for g in four_rooms.PAPER_GOALS)
     np.testing.assert_allclose(four_rooms.TRANSITIONS.sum(-1), 1.0)
 
 
 def test_four_rooms_reward_per_step_in_goal_and_moves_are_to_neighbours():
     E = 20
-    vec = gym.make_vec("mlsh/FourRooms-v0", num_envs=E)
-    goal = int(four_rooms.CELL_INDEX[(5, 4)])  # next to the start
+    vec = gym.make_vec(FR, num_envs=E)
+    goal = int(four_rooms.CELL_INDEX[(8, 9)])  # next to the start (7, 9)
     obs, _ = vec.reset(seed=0, options={"task": goal})
     cell = obs.argmax(1)
     total = 0.0
-    for a in random_actions("mlsh/FourRooms-v0", 99, E):
+    for a in random_actions(FR, 99, E):
         obs, rew, term, trunc, _ = vec.step(a)
         assert not term.any() and ((obs == 0) | (obs == 1)).all() and (obs.sum(1) == 1).all()
         new = obs.argmax(1)
@@ -276,6 +281,18 @@ def _outcomes(cell: tuple[int, int], action: int, n: int = 30_000) -> dict[tuple
     core.step(np.full(n, action))
     cells, counts = np.unique(core.pos, return_counts=True)
     return {tuple(int(v) for v in four_rooms.CELLS[c]): k / n for c, k in zip(cells, counts)}
+
+
+def test_four_rooms_starts_differ_between_the_variants():
+    for env_id, start in ((FR, 62), (FRU, 45)):
+        obs, _ = gym.make(env_id).reset(seed=0, options={"task": 68})
+        assert obs.argmax() == start and obs.sum() == 1
+        vec = gym.make_vec(env_id, num_envs=3)
+        obs, _ = vec.reset(seed=0, options={"task": 68})
+        assert (obs.argmax(1) == start).all()
+    paper = mlsh_envs.TASKS["four_rooms"]()
+    expected = np.mean([four_rooms.oracle_return(g, start=62, goals=(g,)) for g in (68, 80, 90, 103)])
+    assert paper.oracle_return() == pytest.approx(expected) and 30 < expected < 70
 
 
 def test_four_rooms_slip_probability_is_one_third():
@@ -364,7 +381,7 @@ def test_oracle_returns_are_cached_and_plausible():
     assert 43.5 < moving_bandits.oracle_return() < 44.2
     assert moving_bandits.oracle_return() == mlsh_envs.TASKS["moving_bandits"]().oracle_return()
     assert 80 < mlsh_envs.TASKS["key_door"]().oracle_return() < 90
-    r = mlsh_envs.TASKS["four_rooms"]().oracle_return()
+    r = mlsh_envs.TASKS["four_rooms_uniform"]().oracle_return()
     per_goal = [four_rooms.oracle_return(g) for g in four_rooms.GOALS]
     assert r == pytest.approx(np.mean(per_goal)) and 30 < r < 70
     # a goal next to the start: one step to get there (2/3 + 1/12 chance), then stay as well as possible
@@ -400,7 +417,7 @@ def test_key_door_oracle_in_the_real_env_matches_oracle_return():
 
 def test_four_rooms_optimal_policy_in_the_real_env_matches_the_dp():
     tasks = np.random.default_rng(0).choice(four_rooms.GOALS, 15, replace=False)
-    mean, n = _run_policy("mlsh/FourRooms-v0", lambda o, k, t: four_rooms.oracle_action(o, k, t), tasks, 20, 1)
+    mean, n = _run_policy(FRU, lambda o, k, t: four_rooms.oracle_action(o, k, t), tasks, 20, 1)
     expected = np.mean([four_rooms.oracle_return(int(g)) for g in tasks])
     assert n == 300 and mean == pytest.approx(expected, rel=0.02)
 
@@ -423,8 +440,8 @@ def test_oracle_action_accepts_single_observations():
 @pytest.mark.parametrize("env_id,bad,valid", [
     ("mlsh/MovingBandits-v0", 2, "0 or 1"), ("mlsh/MovingBandits-v0", -1, "0 or 1"),
     ("mlsh/MovingBandits-v0", "1", "0 or 1"), ("mlsh/KeyDoor-v0", 3, "0 or 1"),
-    ("mlsh/FourRooms-v0", 104, "0..103"), ("mlsh/FourRooms-v0", four_rooms.START, "0..103"),
-    ("mlsh/FourRooms-v0", 1.5, "0..103"),
+    (FR, 104, "0..103"), (FR, four_rooms.PAPER_START, "other than the start cell 62"), (FR, 1.5, "0..103"),
+    (FRU, four_rooms.START, "other than the start cell 45"),
 ])
 def test_bad_task_raises_a_value_error_naming_the_range(env_id, bad, valid):
     with pytest.raises(ValueError, match=valid):
@@ -447,11 +464,13 @@ def test_reset_without_task_keeps_the_current_task(env_id):
     assert vec.unwrapped.task == TASK[env_id]
 
 
-@pytest.mark.parametrize("name", ["moving_bandits", "key_door", "four_rooms"])
+@pytest.mark.parametrize("name", ["moving_bandits", "key_door", "four_rooms", "four_rooms_uniform"])
 def test_task_samplers_cover_the_valid_tasks(name):
     dist = mlsh_envs.TASKS[name]()
     tasks = {dist.sample(np.random.default_rng(i)) for i in range(400)}
     if name == "four_rooms":
+        assert tasks == set(four_rooms.PAPER_GOALS) == {68, 80, 90, 103}
+    elif name == "four_rooms_uniform":
         assert four_rooms.START not in tasks and tasks <= set(four_rooms.GOALS) and len(tasks) > 90
     else:
         assert tasks == {0, 1}

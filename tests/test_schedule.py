@@ -82,13 +82,13 @@ def test_group_state_round_trip_continues_identically():
 
 def test_balanced_task_sampling_deals_every_task_before_repeating():
     from mlsh_core.tasks import TaskSampler
-    from mlsh_envs.four_rooms import FourRoomsTasks
+    from mlsh_envs.four_rooms import FourRoomsUniformTasks
     from mlsh_envs.moving_bandits import MovingBanditsTasks
 
     s = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0))
     draws = [s() for _ in range(10)]
     assert all(sorted(draws[i:i + 2]) == [0, 1] for i in range(0, 10, 2))
-    s = TaskSampler(FourRoomsTasks(), np.random.default_rng(0))
+    s = TaskSampler(FourRoomsUniformTasks(), np.random.default_rng(0))
     assert len({s() for _ in range(103)}) == 103
     indep = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0), "independent")
     assert set(indep() for _ in range(50)) == {0, 1}

@@ -93,6 +93,31 @@ def mlsh_run(task: str, master: str, sub: str, seed: int, total_steps: int | Non
     return out
 
 
+def budget_sweep(seed: int, budgets: list[int]) -> list[dict]:
+    """MLSH (ppo-torch at both levels) meta-trained in stages to each of ``budgets`` env steps (one run),
+    with the fine-tuning curve and the ceiling of φ at each stage: how much the budget bounds the result."""
+    from mlsh_core.evaluation import evaluate
+    from mlsh_core.trainer import MetaTrainer, RunConfig
+    from mlsh_envs.four_rooms import PAPER_GOALS, four_rooms_ceiling
+
+    goals = list(PAPER_GOALS)
+    trainer = MetaTrainer(RunConfig(task="four_rooms", seed=seed, total_steps=min(budgets)))
+    out = []
+    for budget in sorted(budgets):
+        trainer.cfg.total_steps = budget
+        start = time.time()
+        trainer.train()
+        curve = evaluate(trainer, len(goals), trainer.cfg.warmup, seed=12345,
+                         tasks=_each_goal(trainer.tasks, goals)).returns.mean(0)
+        ceiling = four_rooms_ceiling(trainer.subs, goals)
+        out.append({"steps": trainer.env_steps, "curve": curve.tolist(), "ceiling_per_goal": ceiling.tolist(),
+                    "train_s": time.time() - start})
+        print(f"  seed {seed}, {trainer.env_steps:,} steps: fine-tuning mean {curve.mean():.2f}, ceiling "
+              f"{ceiling.mean():.2f} (per goal {np.round(ceiling, 1).tolist()})", file=sys.stderr, flush=True)
+    trainer.close()
+    return out
+
+
 def flat_ppo(task: str, seed: int, goals: list[int], iterations: int) -> list[float]:
     """A flat ppo-torch policy from scratch on each goal, ``iterations`` x D steps; the mean curve."""
     from mlsh_core import registry
@@ -277,6 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/paper/four_rooms", help="folder for per-seed JSON and the table")
     p.add_argument("--figure", default=str(ROOT / "docs" / "four_rooms.png"))
     p.add_argument("--fresh", action="store_true", help="recompute seeds that have results in --out")
+    p.add_argument("--budget-sweep", type=int, nargs="+", metavar="STEPS",
+                   help="instead: MLSH alone on --seeds, meta-trained in stages to these budgets, evaluated at each")
     args = p.parse_args(argv)
     if any(s < 0 for s in args.seeds + args.uniform_seeds) or args.uniform_n < 1:
         p.error("seeds must be >= 0 and --uniform-n >= 1")
@@ -285,6 +312,15 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.budget_sweep:
+        sweep = {s: budget_sweep(s, args.budget_sweep) for s in args.seeds}
+        (out / "budget-sweep.json").write_text(json.dumps(sweep))
+        rows = [[f"{st['steps']:,}", s, f"{np.mean(st['curve']):.2f}", f"{np.mean(st['ceiling_per_goal']):.2f}",
+                 f"{np.mean(st['curve']) / np.mean(st['ceiling_per_goal']):.2f}",
+                 str(np.round(st["ceiling_per_goal"], 1).tolist())] for s, stages in sweep.items() for st in stages]
+        print(markdown_table(["meta-training steps", "seed", "fine-tuning mean", "ceiling of φ", "/ ceiling",
+                              "ceiling per goal"], rows))
+        return 0
     results = run_seeds(functools.partial(_seed_job, out=out, args=args), args.seeds, args.jobs)
     uniform = [_cached(out / f"uniform-seed{s}.json", run_uniform_seed, s, args) for s in args.uniform_seeds]
     text = report(results, uniform, args)

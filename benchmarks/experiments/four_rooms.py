@@ -288,7 +288,18 @@ def report(results: list[dict], uniform: list[dict], args: argparse.Namespace) -
         rows.append(["PPO from scratch", mean_std(c.mean(1)), mean_std(c[:, -1]), "", ""])
         lines.append(markdown_table(["method", "return (fine-tuning mean)", "return (last iteration)",
                                      "ceiling of φ", "return / ceiling"], rows))
+        lines += ["", "Ceiling of 4 ideal directional sub-policies (always up, down, left, right), mean over all "
+                  "103 goals: " + ", ".join(f"N={n} {c:.1f}" for n, c in primitives_ceiling((1, 5, 10, 25)))]
     return "\n".join(lines)
+
+
+def primitives_ceiling(ns) -> list[tuple[int, float]]:
+    """What a master over 4 fixed directional primitives can reach on uniform goals, per macro duration N."""
+    from mlsh_envs import four_rooms as fr
+
+    prims = np.stack([np.tile(np.eye(4)[a], (fr.NUM_CELLS, 1)) for a in range(4)])
+    reward = np.eye(fr.NUM_CELLS)[list(fr.GOALS)]
+    return [(n, float(fr.optimal_master_return(prims, reward, fr.TRANSITIONS, fr.START, n, 100).mean())) for n in ns]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,5 +1,5 @@
-"""The task environments of MLSH: Moving Bandits, Key-Door and Four Rooms (2D, pymunk and a grid), and
-the Ant and Humanoid tasks (3D, MuJoCo: the ``mujoco`` extra).
+"""The task environments of MLSH: Moving Bandits, Key-Door and Four Rooms (the paper's and a uniform-goal
+variant; 2D, pymunk and a grid), and the Ant and Humanoid tasks (3D, MuJoCo: the ``mujoco`` extra).
 
 Importing ``mlsh_envs`` registers every gymnasium id (the 2D ones with a natively vectorised
 ``vector_entry_point`` with same-step autoreset) and exports ``TASKS``, the task distributions by
@@ -11,7 +11,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from mlsh_envs.ant import AntBanditsTasks, AntMazeTasks, AntObstacleTasks, AntTwowalkTasks
-from mlsh_envs.four_rooms import FourRoomsTasks
+from mlsh_envs.four_rooms import FourRoomsTasks, FourRoomsUniformTasks
 from mlsh_envs.humanoid import HumanoidCombinationTasks, HumanoidWalkCrawlTasks
 from mlsh_envs.key_door import KeyDoorTasks
 from mlsh_envs.moving_bandits import MovingBanditsTasks
@@ -20,6 +20,7 @@ _ENVS = {
     "mlsh/MovingBandits-v0": ("mlsh_envs.moving_bandits", "MovingBandits", 50),
     "mlsh/KeyDoor-v0": ("mlsh_envs.key_door", "KeyDoor", 100),
     "mlsh/FourRooms-v0": ("mlsh_envs.four_rooms", "FourRooms", 100),
+    "mlsh/FourRoomsUniform-v0": ("mlsh_envs.four_rooms", "FourRoomsUniform", 100),
 }
 
 for _id, (_module, _name, _steps) in _ENVS.items():
@@ -27,8 +28,10 @@ for _id, (_module, _name, _steps) in _ENVS.items():
         gym.register(id=_id, entry_point=f"{_module}:{_name}Env", vector_entry_point=f"{_module}:{_name}VectorEnv",
                      max_episode_steps=_steps)
 
-TASKS = {cls.name: cls for cls in (MovingBanditsTasks, KeyDoorTasks, FourRoomsTasks, AntTwowalkTasks, AntBanditsTasks,
-                                   AntMazeTasks, AntObstacleTasks, HumanoidWalkCrawlTasks, HumanoidCombinationTasks)}
+TASKS = {cls.name: cls for cls in (MovingBanditsTasks, KeyDoorTasks, FourRoomsTasks, FourRoomsUniformTasks,
+                                   AntTwowalkTasks, AntBanditsTasks, AntMazeTasks, AntObstacleTasks,
+                                   HumanoidWalkCrawlTasks, HumanoidCombinationTasks)}
 
 __all__ = ["TASKS", "AntBanditsTasks", "AntMazeTasks", "AntObstacleTasks", "AntTwowalkTasks", "FourRoomsTasks",
-           "HumanoidCombinationTasks", "HumanoidWalkCrawlTasks", "KeyDoorTasks", "MovingBanditsTasks"]
+           "FourRoomsUniformTasks", "HumanoidCombinationTasks", "HumanoidWalkCrawlTasks", "KeyDoorTasks",
+           "MovingBanditsTasks"]

@@ -110,7 +110,8 @@ def main() -> None:
         rows["dqn master, ppo φ"] = {"curve": r["other_curve"], "eval_s": r["other_s"]}
     rows["(b) flat PPO from scratch"] = flat_from_scratch(W, a.seed)
 
-    print(f"Uniform-goal Four Rooms, seed {a.seed}: meta-training {a.total_steps} env steps per hierarchy (paper settings "
+    print(f"Uniform-goal Four Rooms, seed {a.seed}: meta-training {a.total_steps} env steps per hierarchy "
+          "(paper settings "
           f"K=4 N=25 W=20 U=30 D=2000 G=8 E=20); eval: {EVAL_TASKS} unseen goals (seed {EVAL_SEED}), φ frozen, "
           f"a fresh master (or flat policy) trained {W} iterations x 2000 steps = {W * 2000} env steps per goal; "
           f"oracle {oracle:.2f}")

@@ -26,8 +26,8 @@ it was in control; or ``"episode"``, the env's whole return over the rollout (``
 other sub-policies did. The segment fitness is this sub-policy's own credit: the episode return also
 moves with the other K-1 sub-policies' perturbations in the same env and with how often the master
 picked each, noise that the antithetic difference does not cancel. Measured on uniform-goal Four Rooms
-(``four_rooms_uniform``) in benchmarks/four_rooms_hierarchy.py (``--es-fitness episode``): 2.92 (segment) vs 1.86 (episode) at 5M
-steps, one seed.
+(``four_rooms_uniform``) in benchmarks/four_rooms_hierarchy.py (``--es-fitness episode``): 2.92 (segment)
+vs 1.86 (episode) at 5M steps, one seed.
 
 What this learner does not achieve on uniform-goal Four Rooms (measured, see ``default_config``): meta-training
 adds little. After 5M steps a DQN master on the ES φ scores 2.92 (oracle 46.4), clearly above a random

@@ -83,7 +83,8 @@ def mlsh_run(task: str, master: str, sub: str, seed: int, total_steps: int | Non
     if random_master:
         trainer.master_cls = RandomChoice
         tasks = _each_goal(trainer.tasks, goals)
-        out["random_curve"] = evaluate(trainer, len(goals), cfg.warmup, seed=12345, tasks=tasks).returns.mean(0).tolist()
+        random_eval = evaluate(trainer, len(goals), cfg.warmup, seed=12345, tasks=tasks)
+        out["random_curve"] = random_eval.returns.mean(0).tolist()
     out["ceiling_per_goal"] = four_rooms_ceiling(trainer.subs, goals, start=trainer.tasks.start,
                                                  macro_duration=cfg.macro_duration,
                                                  episode_length=trainer.tasks.defaults.episode_length).tolist()
@@ -157,7 +158,8 @@ def tabular(agent_cls, seed: int, goals: list[int], pretrain_steps: int, iterati
     curves = []
     for j, goal in enumerate(goals):
         tuned = copy.deepcopy(agent)
-        curves.append([float(np.mean(run(tuned, env, steps, task=int(goal), seed=seed * 100_000 + 50_000 + 100 * j + i)))
+        curves.append([float(np.mean(run(tuned, env, steps, task=int(goal),
+                                         seed=seed * 100_000 + 50_000 + 100 * j + i)))
                        for i in range(iterations)])
     out["curve"] = np.mean(curves, axis=0).tolist()
     env.close()
@@ -248,7 +250,8 @@ def report(results: list[dict], uniform: list[dict], args: argparse.Namespace) -
     m, p = curve["mlsh"].mean(1), curve["ppo"].mean(1)
     de, rd = curve["dqn_es"].mean(1), rand["dqn_es"].mean(1)
     lines += ["", "Targets (per seed, then the mean):",
-              f"- MLSH / PPO from scratch: {np.round(m / p, 2).tolist()}, mean {m.mean() / p.mean():.2f} (target >= 1.5)",
+              f"- MLSH / PPO from scratch: {np.round(m / p, 2).tolist()}, "
+              f"mean {m.mean() / p.mean():.2f} (target >= 1.5)",
               f"- MLSH / its ceiling: {np.round(m / ceil['mlsh'], 2).tolist()}, mean {(m / ceil['mlsh']).mean():.2f} "
               f"(target >= 0.8)",
               f"- dqn/es / random master on its φ: {np.round(de / rd, 2).tolist()}, mean {de.mean() / rd.mean():.2f} "
@@ -266,7 +269,8 @@ def report(results: list[dict], uniform: list[dict], args: argparse.Namespace) -
     plot_curves({"MLSH": curve["mlsh"], "PPO from scratch": curve["ppo"], "Option-Critic": curve["oc"],
                  "Actor-Critic": curve["ac"], "MLSH (dqn master, es subs)": curve["dqn_es"]}, figure,
                 xlabel="fine-tuning env steps on a goal", ylabel="episode return",
-                title=f"Four Rooms, fine-tuning on each goal ({len(results)} seeds, {total / 1e6:g}M steps pretraining)",
+                title=f"Four Rooms, fine-tuning on each goal ({len(results)} seeds, "
+                      f"{total / 1e6:g}M steps pretraining)",
                 x={k: steps for k in ("MLSH", "PPO from scratch", "Option-Critic", "Actor-Critic",
                                       "MLSH (dqn master, es subs)")},
                 hlines={f"ceiling of MLSH's φ ({ceil['mlsh'].mean():.1f})": float(ceil["mlsh"].mean()),
@@ -275,7 +279,8 @@ def report(results: list[dict], uniform: list[dict], args: argparse.Namespace) -
     if uniform:
         u_oracle = FourRoomsUniformTasks().oracle_return()
         n = args.uniform_n
-        lines += ["", f"Four Rooms, uniform goals (four_rooms_uniform): {len(uniform)} seeds; {uniform[0]['total_steps']:,} "
+        lines += ["", f"Four Rooms, uniform goals (four_rooms_uniform): {len(uniform)} seeds; "
+                      f"{uniform[0]['total_steps']:,} "
                   f"env steps of meta-training; fine-tuning on {UNIFORM_GOALS} goals drawn with seed "
                   f"{UNIFORM_GOAL_SEED} ({uniform[0]['goals']}), 20 x 2000 steps each; optimal policy over all "
                   f"goals {u_oracle:.1f}.", ""]

@@ -186,8 +186,13 @@ class MovingBanditsTasks(TaskDistribution):
 
     name = "moving_bandits"
     env_id = "mlsh/MovingBandits-v0"
+    # The paper's W=9 with a clip-0.2 master collapsed here (both sub-policies on one goal, 0.38 of the
+    # oracle): its layout of 10 groups x 12 workers is not ours. W=2 with a master that commits fast
+    # (clip 1.0, lr 0.03) reached 0.91-0.92 on 5 of 5 seeds (docs/results.md).
     defaults = TaskDefaults(episode_length=50, macro_duration=10, num_subs=2, warmup=9, joint=1,
-                            rollout_steps=2000, envs_per_group=40)
+                            rollout_steps=2000, envs_per_group=40, tuned={"warmup": 2},
+                            tuned_opts={("master", "ppo-torch"): {"clip_coef": 1.0, "lr": 0.03},
+                                        ("master", "ppo-jax"): {"clip_coef": 1.0, "lr": 0.03}})
 
     def task_set(self) -> list[int]:
         return [0, 1]

@@ -33,6 +33,9 @@ def train_parser() -> argparse.ArgumentParser:
         "other commands: 'mlsh list' (learners and tasks), 'mlsh eval --run DIR' (fresh masters on unseen tasks), "
         "'mlsh render --run DIR' (a video, or pictures of the sub-policies).")
     p.add_argument("--task", help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
+    p.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="default: the task's settings measured to work here; paper: the paper's table "
+                   "(both in 'mlsh list'); a flag given wins over either")
     p.add_argument("--master", default="ppo-torch", help="learner for the master (default ppo-torch)")
     p.add_argument("--sub", default="ppo-torch", help="learner for the sub-policies (default ppo-torch)")
     p.add_argument("--num-subs", type=int, help="K, number of sub-policies (default: the task's)")
@@ -58,8 +61,9 @@ def train_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=10, help="iterations between checkpoints (default 10)")
     p.add_argument("--out", help="run folder (default runs/TASK-seedSEED)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR (writing into DIR) until --total-steps")
-    p.add_argument("--eval-tasks", type=int, default=0, help="after training, evaluate on this many unseen tasks")
-    p.add_argument("--eval-iterations", type=int, help="master iterations per unseen task (default: W)")
+    p.add_argument("--eval-tasks", type=int, default=20,
+                   help="after training, a fresh master on this many unseen tasks, φ frozen (default 20; 0: none)")
+    p.add_argument("--eval-iterations", type=int, help="master iterations per unseen task (default: the paper's W)")
     return p
 
 
@@ -75,7 +79,7 @@ def cmd_train(argv: Sequence[str]) -> int:
     else:
         if not args.task:
             raise ValueError("--task is required (see 'mlsh list' for the tasks), or --resume DIR")
-        cfg = RunConfig(task=args.task, master=args.master, sub=args.sub, num_subs=args.num_subs,
+        cfg = RunConfig(task=args.task, preset=args.preset, master=args.master, sub=args.sub, num_subs=args.num_subs,
                         macro_duration=args.macro_duration, warmup=args.warmup, joint=args.joint,
                         rollout_steps=args.rollout_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         total_steps=args.total_steps, seed=args.seed, random_choice_prob=args.random_choice_prob,
@@ -88,8 +92,9 @@ def cmd_train(argv: Sequence[str]) -> int:
         trainer = MetaTrainer(cfg, out)
     c = trainer.cfg
     print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
-          f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} -> {out}",
-          file=sys.stderr)
+          f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} preset={c.preset}"
+          + "".join(f" {role}-opts={json.dumps(o)}" for role, o in (("master", c.master_opts), ("sub", c.sub_opts)) if o)
+          + f" -> {out}", file=sys.stderr)
     try:
         trainer.train()
     except TrainingError as exc:
@@ -102,6 +107,8 @@ def cmd_train(argv: Sequence[str]) -> int:
     png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
+    if args.eval_tasks < 0:
+        raise ValueError(f"--eval-tasks must be >= 0 (0: no evaluation), got {args.eval_tasks}")
     if args.eval_tasks:
         extra = [] if args.eval_iterations is None else ["--iterations", str(args.eval_iterations)]
         return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks), *extra])
@@ -117,7 +124,7 @@ def cmd_eval(argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="mlsh eval", description="Fresh masters on unseen tasks, sub-policies frozen.")
     p.add_argument("--run", required=True, help="run folder with a checkpoint")
     p.add_argument("--tasks", type=int, default=20, help="number of unseen tasks (default 20)")
-    p.add_argument("--iterations", type=int, help="master iterations per task (default: the run's W)")
+    p.add_argument("--iterations", type=int, help="master iterations per task (default: the paper's W of the task)")
     p.add_argument("--seed", type=int, default=12345, help="seed of the unseen tasks (default 12345)")
     p.add_argument("--random-choice-prob", type=float, default=0.0,
                    help="random replacement of master choices during evaluation (default 0)")
@@ -135,6 +142,11 @@ def cmd_eval(argv: Sequence[str]) -> int:
     files = write_eval(result, Path(args.out or args.run), prefix=f"eval-{args.task}" if transfer else "eval")
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
+    summary = result.summary()
+    if "lifetime_fraction" in summary:
+        print(f"result: a fresh master's return over its {result.returns.shape[1]} iterations on "
+              f"{len(result.tasks)} unseen tasks is {summary['lifetime_fraction']:.3f} of the oracle "
+              f"({summary['final_fraction']:.3f} in the last iteration)")
     return 0
 
 
@@ -212,6 +224,7 @@ def cmd_list(argv: Sequence[str]) -> int:
     import warnings
 
     from mlsh_core import registry
+    from mlsh_core.tasks import describe_presets
 
     argparse.ArgumentParser(prog="mlsh list", description="Learners and tasks found through entry points.").parse_args(argv)
     with warnings.catch_warnings(record=True) as caught:
@@ -227,7 +240,7 @@ def cmd_list(argv: Sequence[str]) -> int:
         extra = status
         if status == "ok":
             d = registry.load_task(name).defaults
-            extra = f"K={d.num_subs} N={d.macro_duration} W={d.warmup} U={d.joint} episode={d.episode_length}"
+            extra = f"episode={d.episode_length} {describe_presets(d)}"
         print(f"  {name:<16} {target:<40} {extra}")
     for w in caught:
         print(f"warning: {w.message}", file=sys.stderr)

@@ -46,18 +46,20 @@ def evaluate(trainer: MetaTrainer, num_tasks: int = 20, iterations: int | None =
              random_choice_prob: float = 0.0, tasks: TaskDistribution | None = None) -> EvalResult:
     """Train a fresh master on each of ``num_tasks`` tasks drawn with ``seed`` (not the training seed).
 
-    ``tasks`` evaluates on another distribution (transfer, e.g. φ from ``ant_twowalk`` on
-    ``ant_obstacle``): its spaces must equal the run's; the run's N is kept (φ was trained for it),
-    and W, D and E come from the new task's defaults unless ``iterations`` is given.
+    ``iterations`` defaults to the paper's W of the task (9 on Moving Bandits): the fine-tuning
+    lifetime of the paper's protocol, the same whatever W the run trained with (so a W=0 or W=2 run
+    is scored like a W=9 one). ``tasks`` evaluates on another distribution (transfer, e.g. φ from
+    ``ant_twowalk`` on ``ant_obstacle``): its spaces must equal the run's; the run's N is kept (φ was
+    trained for it), and D and E come from the new task's defaults.
     """
     cfg = trainer.cfg
-    envs, steps, warmup = cfg.envs_per_group, cfg.rollout_steps, cfg.warmup
+    envs, steps = cfg.envs_per_group, cfg.rollout_steps
     if tasks is None:
         tasks = trainer.tasks
     elif tasks.name != trainer.tasks.name:
         check_transfer(trainer, tasks)
-        envs, steps, warmup = tasks.defaults.envs_per_group, tasks.defaults.rollout_steps, tasks.defaults.warmup
-    iterations = warmup if iterations is None else iterations
+        envs, steps = tasks.defaults.envs_per_group, tasks.defaults.rollout_steps
+    iterations = tasks.defaults.warmup if iterations is None else iterations
     if num_tasks < 1 or iterations < 1:
         raise ValueError(f"need at least one task and one iteration, got tasks={num_tasks} iterations={iterations}")
     rng = np.random.default_rng(seed)

@@ -2,8 +2,8 @@
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import gymnasium as gym
 import numpy as np
@@ -13,7 +13,14 @@ Task = Any  # JSON-serialisable data (an int, a list, a dict of numbers)
 
 @dataclass(frozen=True)
 class TaskDefaults:
-    """The paper's settings for a task family; the CLI uses them unless told otherwise."""
+    """A task family's settings: the paper's table (the fields; ``--preset paper``), and ``tuned``, the
+    settings measured to work with this framework where the paper's do not (the default preset).
+
+    ``tuned`` holds run settings (``{"warmup": 2}``); ``tuned_opts`` learner options per (role, learner
+    name), since an option tuned for one learner means nothing to another
+    (``{("master", "ppo-torch"): {"clip_coef": 1.0}}``). The paper's learner settings are the PPO
+    learners' own defaults (lr 0.01 master, 3e-4 sub-policies, clip 0.2).
+    """
 
     episode_length: int
     macro_duration: int  # N
@@ -23,6 +30,48 @@ class TaskDefaults:
     rollout_steps: int = 2000  # D, per group and iteration
     envs_per_group: int = 8
     total_steps: int = 2_000_000  # what `mlsh --task X` trains for unless told otherwise
+    tuned: Mapping[str, Any] = field(default_factory=dict)
+    tuned_opts: Mapping[tuple[str, str], Mapping[str, Any]] = field(default_factory=dict)
+
+
+PRESETS = ("default", "paper")
+PRESET_FIELDS = ("num_subs", "macro_duration", "warmup", "joint", "rollout_steps", "envs_per_group", "total_steps")
+
+
+def preset_settings(defaults: TaskDefaults, preset: str) -> dict[str, Any]:
+    """The run settings of a named preset: "paper" is the paper's table, "default" the same with the
+    task's ``tuned`` settings over it."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    settings = {name: getattr(defaults, name) for name in PRESET_FIELDS}
+    if preset == "default":
+        unknown = set(defaults.tuned) - set(PRESET_FIELDS)
+        if unknown:
+            raise ValueError(f"tuned settings {sorted(unknown)} are not run settings; valid: {', '.join(PRESET_FIELDS)}")
+        settings.update(defaults.tuned)
+    return settings
+
+
+def preset_opts(defaults: TaskDefaults, preset: str, role: str, learner: str) -> dict[str, Any]:
+    """Learner options a preset sets for ``role`` when it is trained by ``learner`` (none for "paper")."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {', '.join(PRESETS)}, got {preset!r}")
+    return dict(defaults.tuned_opts.get((role, learner), {})) if preset == "default" else {}
+
+
+def describe_presets(defaults: TaskDefaults) -> str:
+    """One line: the default preset's settings and where the paper's differ ("paper: same" if nowhere)."""
+    d = preset_settings(defaults, "default")
+    text = f"K={d['num_subs']} N={d['macro_duration']} W={d['warmup']} U={d['joint']} D={d['rollout_steps']}"
+    for (role, learner), opts in sorted(defaults.tuned_opts.items()):
+        text += f" {role}[{learner}] " + " ".join(f"{k}={v}" for k, v in opts.items())
+    paper = preset_settings(defaults, "paper")
+    short = {"num_subs": "K", "macro_duration": "N", "warmup": "W", "joint": "U", "rollout_steps": "D",
+             "envs_per_group": "E", "total_steps": "steps"}
+    diff = [f"{short[k]}={paper[k]}" for k in PRESET_FIELDS if paper[k] != d[k]]
+    if defaults.tuned_opts:
+        diff.append("learners' defaults (PPO master: lr 0.01, clip 0.2)")
+    return text + "; paper: " + (" ".join(diff) if diff else "same")
 
 
 class TaskDistribution(abc.ABC):

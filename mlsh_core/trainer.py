@@ -22,7 +22,8 @@ from mlsh_core.group import Group, GroupResult
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value
 from mlsh_core.rollout import collect_rollouts
-from mlsh_core.tasks import SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces
+from mlsh_core.tasks import (SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces, preset_opts,
+                             preset_settings)
 from mlsh_core.views import SWITCH_MODES, View
 
 CHECKPOINT_NAME = "checkpoint.mlsh"
@@ -31,6 +32,7 @@ CHECKPOINT_NAME = "checkpoint.mlsh"
 @dataclass
 class RunConfig:
     task: str = "moving_bandits"
+    preset: str = "default"  # "default": the task's tuned settings; "paper": the paper's table
     master: str = "ppo-torch"
     sub: str = "ppo-torch"
     num_subs: int | None = None  # None: the task's default
@@ -54,22 +56,22 @@ class RunConfig:
     task_opts: dict[str, Any] = field(default_factory=dict)
 
     def resolved(self, tasks: TaskDistribution) -> "RunConfig":
-        """Fill the task's defaults in and check every setting; ValueError names the bad one."""
+        """Fill in the preset's settings of the task where none is given, and check every setting;
+        ValueError names the bad one. Learner options given win over the preset's."""
         d = tasks.defaults
+        preset = preset_settings(d, self.preset)
         cfg = dataclasses.replace(
-            self,
-            num_subs=d.num_subs if self.num_subs is None else self.num_subs,
-            macro_duration=d.macro_duration if self.macro_duration is None else self.macro_duration,
-            warmup=d.warmup if self.warmup is None else self.warmup,
-            joint=d.joint if self.joint is None else self.joint,
-            rollout_steps=d.rollout_steps if self.rollout_steps is None else self.rollout_steps,
-            envs_per_group=d.envs_per_group if self.envs_per_group is None else self.envs_per_group,
-            total_steps=d.total_steps if self.total_steps is None else self.total_steps)
-        for name in ("num_subs", "macro_duration", "warmup", "joint", "rollout_steps", "groups",
+            self, **{name: preset[name] if getattr(self, name) is None else getattr(self, name) for name in preset},
+            master_opts={**preset_opts(d, self.preset, "master", self.master), **self.master_opts},
+            sub_opts={**preset_opts(d, self.preset, "sub", self.sub), **self.sub_opts})
+        for name in ("num_subs", "macro_duration", "joint", "rollout_steps", "groups",
                      "envs_per_group", "total_steps", "checkpoint_every"):
             value = getattr(cfg, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        # W=0 is the paper's no-warmup ablation: every iteration is joint, φ trains under a fresh master
+        if not isinstance(cfg.warmup, int) or cfg.warmup < 0:
+            raise ValueError(f"warmup must be a non-negative integer (0: no warmup), got {cfg.warmup!r}")
         if not 0.0 <= cfg.random_choice_prob <= 1.0:
             raise ValueError(f"random_choice_prob must be in [0, 1], got {cfg.random_choice_prob}")
         if cfg.switch_mode not in SWITCH_MODES:
@@ -184,6 +186,8 @@ class MetaTrainer:
     def from_checkpoint(cls, run_dir: str | Path, **overrides: Any) -> "MetaTrainer":
         run_dir = Path(run_dir)
         state = checkpoint.load(run_dir / CHECKPOINT_NAME)
+        # a checkpoint from before presets took the paper's settings; its config has them filled in
+        state["config"].setdefault("preset", "paper")
         try:
             cfg = RunConfig(**{**state["config"], **overrides})
         except TypeError as exc:

@@ -9,7 +9,7 @@ pytest.importorskip("torch")
 pytestmark = [pytest.mark.torch, pytest.mark.slow]
 
 TINY = ["--groups", "2", "--envs-per-group", "4", "--rollout-steps", "200", "--warmup", "2", "--joint", "1",
-        "--checkpoint-every", "1"]
+        "--checkpoint-every", "1", "--eval-tasks", "0"]
 
 
 def mlsh(*args, cwd=None):
@@ -66,7 +66,8 @@ def test_list_shows_learners_and_tasks():
     (["--task", "moving_bandits", "--master", "es"], "learner 'es' cannot be the master"),
     (["--task", "moving_bandits", "--macro-duration", "0"], "macro_duration must be a positive integer"),
     (["--task", "moving_bandits", "--num-subs", "-1"], "num_subs must be a positive integer"),
-    (["--task", "moving_bandits", "--warmup", "0"], "warmup must be a positive integer"),
+    (["--task", "moving_bandits", "--warmup", "-1"], "warmup must be a non-negative integer"),
+    (["--task", "moving_bandits", "--eval-tasks", "-1"], "--eval-tasks must be >= 0"),
     (["--task", "moving_bandits", "--rollout-steps", "0"], "rollout_steps must be a positive integer"),
     (["--task", "moving_bandits", "--master-opt", "nonsense=1"], "unknown option"),
     (["--task", "moving_bandits", "--master-opt", "novalue"], "KEY=VALUE"),

@@ -48,9 +48,11 @@ def test_without_stagger_all_groups_join_together_and_views_are_concatenated():
 
 
 def test_bad_settings_name_the_setting():
-    for field in ("warmup", "macro_duration", "num_subs", "rollout_steps"):
+    for field in ("macro_duration", "num_subs", "rollout_steps"):
         with pytest.raises(ValueError, match=field):
             MetaTrainer(_cfg(**{field: 0}))
+    with pytest.raises(ValueError, match="warmup must be a non-negative integer"):
+        MetaTrainer(_cfg(warmup=-1))
     with pytest.raises(registry.UnknownNameError, match="valid: .*count"):
         MetaTrainer(_cfg(task="nope"))
     registry.BUILTIN["mlsh.learners"]["no-backend"] = "no_such_backend.learner:Learner"
@@ -114,3 +116,23 @@ def test_state_round_trip_and_resume_equal_uninterrupted(tmp_path):
     resumed.train()
     assert (tmp_path / "full" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
     np.testing.assert_equal(full.state()["groups"], resumed.state()["groups"])
+
+
+def test_no_warmup_runs_every_iteration_joint():
+    """W=0, the paper's no-warmup ablation: accepted, and φ trains from a fresh master's first iteration."""
+    t = MetaTrainer(_cfg(warmup=0))
+    for _ in range(3):
+        results, _ = t.step()
+        assert all(r.phase == "joint" and r.iteration_in_task == 0 for r in results)
+    assert all(r.task_count == 3 for r in results)  # W+U = 1: a new task every iteration
+    assert sum(len(v) for s in t.subs for v in s.views) == 3 * 3 * 12
+    t.close()
+
+
+def test_master_on_the_sub_policies_timescale():
+    """N=1: accepted; the master decides every step, so its view has one row per env step."""
+    t = MetaTrainer(_cfg(macro_duration=1))
+    t.step()
+    master = t.groups[0].master
+    assert len(master.views[-1]) == 12
+    t.close()

@@ -1,0 +1,50 @@
+"""Task presets: the default is the settings measured to work, "paper" is the paper's table."""
+import pytest
+
+from mlsh_core import registry
+from mlsh_core.tasks import describe_presets, preset_opts, preset_settings
+from mlsh_core.trainer import RunConfig
+
+
+def _resolved(**kw):
+    cfg = RunConfig(**{"task": "moving_bandits", **kw})
+    return cfg.resolved(registry.load_task(cfg.task)())
+
+
+def test_paper_preset_is_the_papers_table():
+    cfg = _resolved(preset="paper")
+    assert (cfg.num_subs, cfg.macro_duration, cfg.warmup, cfg.joint, cfg.rollout_steps) == (2, 10, 9, 1, 2000)
+    assert cfg.master_opts == {} and cfg.sub_opts == {}  # the PPO learners' own defaults are the paper's
+
+
+@pytest.mark.torch
+def test_paper_preset_learners_have_the_papers_rates_and_clip():
+    pytest.importorskip("torch")
+    from mlsh_core.trainer import MetaTrainer
+
+    t = MetaTrainer(RunConfig(task="moving_bandits", preset="paper", groups=1, envs_per_group=2))
+    master = t.make_master(0, 0)
+    assert (master.config["lr"], master.config["clip_coef"]) == (0.01, 0.2)
+    assert (t.subs[0].config["lr"], t.subs[0].config["clip_coef"]) == (3e-4, 0.2)
+    t.close()
+
+
+def test_default_preset_is_the_measured_settings_and_flags_win():
+    cfg = _resolved()
+    assert cfg.warmup == 2 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03}
+    assert _resolved(master="ppo-jax").master_opts == {"clip_coef": 1.0, "lr": 0.03}
+    cfg = _resolved(warmup=5, master_opts={"lr": 0.1})
+    assert cfg.warmup == 5 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.1}
+    # options tuned for PPO are not handed to another learner
+    assert _resolved(master="dqn").master_opts == {}
+    assert _resolved(task="four_rooms").warmup == 20  # a task without tuned settings: the paper's
+
+
+def test_presets_are_idempotent_and_bad_names_are_refused():
+    cfg = _resolved()
+    assert cfg.resolved(registry.load_task("moving_bandits")()) == cfg
+    with pytest.raises(ValueError, match="preset must be one of default, paper"):
+        _resolved(preset="fast")
+    d = registry.load_task("moving_bandits")().defaults
+    assert preset_settings(d, "paper")["warmup"] == 9 and preset_opts(d, "paper", "master", "ppo-torch") == {}
+    assert "W=2" in describe_presets(d) and "paper: W=9" in describe_presets(d)

@@ -71,6 +71,8 @@ def cmd_train(argv: Sequence[str]) -> int:
     from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
 
     args = train_parser().parse_args(argv)
+    if args.eval_tasks < 0:
+        raise ValueError(f"--eval-tasks must be >= 0 (0: no evaluation), got {args.eval_tasks}")
     if args.resume:
         overrides = {} if args.total_steps is None else {"total_steps": args.total_steps}
         trainer = MetaTrainer.from_checkpoint(args.resume, **overrides)
@@ -107,8 +109,6 @@ def cmd_train(argv: Sequence[str]) -> int:
     png = plot_training(out / "metrics.csv", out / "training.png", trainer.tasks.oracle_return())
     print(f"done: {trainer.env_steps} env steps, {trainer.iteration} iterations; wrote {out / 'metrics.csv'}, "
           f"{out / 'checkpoint.mlsh'}" + (f", {png}" if png else ""))
-    if args.eval_tasks < 0:
-        raise ValueError(f"--eval-tasks must be >= 0 (0: no evaluation), got {args.eval_tasks}")
     if args.eval_tasks:
         extra = [] if args.eval_iterations is None else ["--iterations", str(args.eval_iterations)]
         return cmd_eval(["--run", str(out), "--tasks", str(args.eval_tasks), *extra])

@@ -39,7 +39,7 @@ def test_resume_equals_uninterrupted(tmp_path):
     args = ["--task", "moving_bandits", *TINY, "--seed", "7"]
     assert mlsh(*args, "--total-steps", "2400", "--out", str(tmp_path / "full")).returncode == 0
     assert mlsh(*args, "--total-steps", "1200", "--out", str(tmp_path / "part")).returncode == 0
-    res = mlsh("--resume", str(tmp_path / "part"), "--total-steps", "2400")
+    res = mlsh("--resume", str(tmp_path / "part"), "--total-steps", "2400", "--eval-tasks", "0")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "full" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
 

@@ -231,7 +231,7 @@ def run_experiment(task: str, title: str, settings: dict[str, Any], names: list[
         docs = Path(a.docs)
         curves = {table[m][0]: np.array([results[m][s]["curve"] for s in a.seeds]) for m in a.methods}
         png = plot_curves(curves, docs / f"{task}.png", xlabel="fine-tuning iteration on an unseen task (2000 env steps each)",
-                          ylabel="return / oracle", title=f"{title}: {len(a.seeds)} seeds, mean ± std, "
+                          ylabel="return / oracle", title=f"{title}: {len(a.seeds)} seed{'s' if len(a.seeds) > 1 else ''}, mean ± std, "
                           f"{a.eval_tasks} unseen tasks each", hlines={"oracle": 1.0})
         update_results_md(docs / "results.md", task, md)
         print(f"wrote {png}, {docs / 'results.md'}")

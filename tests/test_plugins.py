@@ -49,7 +49,7 @@ def test_the_installed_plugin_is_listed_and_trains_by_name(site, tmp_path):
     out = tmp_path / "run"
     res = mlsh(site, "--task", "four_rooms", "--master", "reinforce", "--sub", "reinforce", "--groups", "2",
                "--envs-per-group", "4", "--rollout-steps", "200", "--warmup", "1", "--joint", "1", "--no-stagger",
-               "--total-steps", "1600", "--out", str(out), cwd=tmp_path)
+               "--total-steps", "1600", "--eval-tasks", "0", "--out", str(out), cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     assert "master=reinforce sub=reinforce" in res.stderr
     header = (out / "metrics.csv").read_text().splitlines()[0]

@@ -292,10 +292,11 @@ def test_mixed_backends_train_checkpoint_and_resume(tmp_path, master, sub):
     from mlsh_core.cli import main
 
     tiny = ["--task", "moving_bandits", "--master", master, "--sub", sub, "--groups", "2", "--envs-per-group", "2",
-            "--rollout-steps", "100", "--warmup", "2", "--joint", "1", "--checkpoint-every", "1", "--seed", "3"]
+            "--rollout-steps", "100", "--warmup", "2", "--joint", "1", "--checkpoint-every", "1", "--seed", "3",
+            "--eval-tasks", "0"]
     assert main([*tiny, "--total-steps", "1200", "--out", str(tmp_path / "full")]) == 0
     assert main([*tiny, "--total-steps", "600", "--out", str(tmp_path / "part")]) == 0
-    assert main(["--resume", str(tmp_path / "part"), "--total-steps", "1200"]) == 0
+    assert main(["--resume", str(tmp_path / "part"), "--total-steps", "1200", "--eval-tasks", "0"]) == 0
     full = (tmp_path / "full" / "metrics.csv").read_text()
     assert full == (tmp_path / "part" / "metrics.csv").read_text()
     assert len(full.splitlines()) == 1 + 6 * 2 and "sub0/policy_loss" in full.splitlines()[0]

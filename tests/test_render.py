@@ -132,7 +132,7 @@ def test_render_cli_video_picture_and_errors(tmp_path):
                               timeout=240)
 
     res = mlsh("--task", "four_rooms", "--groups", "2", "--envs-per-group", "2", "--rollout-steps", "200",
-               "--warmup", "1", "--joint", "1", "--total-steps", "800", "--out", str(run))
+               "--warmup", "1", "--joint", "1", "--total-steps", "800", "--eval-tasks", "0", "--out", str(run))
     assert res.returncode == 0, res.stderr
     res = mlsh("render", "--run", str(run), "--max-steps", "30")
     assert res.returncode == 0, res.stderr

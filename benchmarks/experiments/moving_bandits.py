@@ -8,8 +8,9 @@ the same unseen tasks (seed 12345) over the same fine-tuning lifetime: 9 iterati
 steps per task, the return of each iteration as a fraction of the oracle (walking straight to the
 correct goal). MLSH and its ablations: a fresh master per task with φ frozen. Single: a PPO policy
 from scratch per task. Shared: one PPO policy trained on the whole distribution, fine-tuned per task.
-RL²: a GRU policy meta-trained with PPO on trials of 4 episodes of one task, fine-tuned per task
-(each iteration is one trial in each of 10 envs). Results are kept per seed and method under
+RL²: a GRU policy meta-trained with PPO on trials of 2 episodes of one task; on an unseen task its
+weights stay frozen (it adapts within each trial through its hidden state) and each iteration is one
+trial in each of 20 envs. Results are kept per seed and method under
 ``--out`` (a rerun skips what is there); the table is printed and written to ``--out``,
 ``docs/results.md`` (between its markers) and the figure to ``docs/``.
 """
@@ -282,10 +283,11 @@ Settings: K=2, N=10, U=1, D=2000 per group-iteration, G=8 groups (staggered, bal
 macro duration 1 (the master picks every step, master minibatches of 640 rows so that its 2000-row
 batch gets MLSH's 3 x 10 gradient steps per iteration); all else as MLSH. Shared and single: PPO 2x64, lr
 3e-4, policy-head gain 0.01, batches of D per task. RL²: GRU 64 after a 64-unit tanh layer, inputs
-observation + one-hot previous action + previous reward + previous done, trials of 4 episodes (hidden
-state reset between trials), 10 trials in parallel per task and 8 tasks per iteration (16,000 env
+observation + one-hot previous action + previous reward + previous done, trials of 2 episodes (hidden
+state reset between trials), 20 trials in parallel per task and 8 tasks per iteration (16,000 env
 steps, as MLSH), PPO lr 1e-3, 4 epochs x 2 minibatches of whole trials, clip 0.2, entropy 0.01,
-γ 0.99, λ 0.95. Every method: the same meta-training env steps; evaluation on 20 unseen tasks (seed
+γ 0.99, λ 0.95, value targets from rewards x 0.1; evaluated with its weights frozen (it adapts
+within each trial), each iteration 2000 env steps of fresh trials. Every method: the same meta-training env steps; evaluation on 20 unseen tasks (seed
 12345), 9 iterations of 2000 env steps each.
 """
 

@@ -24,7 +24,8 @@ from pathlib import Path
 from typing import Any, Iterator, Sequence
 
 from mlsh_core import __version__
-from mlsh_core.tasks import SAMPLING_MODES
+from mlsh_core.evaluation import EVAL_TASKS
+from mlsh_core.tasks import PRESETS, SAMPLING_MODES
 from mlsh_core.trainer import RunConfig
 from mlsh_core.views import SWITCH_MODES
 
@@ -127,11 +128,14 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run = p.add_argument_group("the run (defaults: RunConfig; 'the task's': the task's paper settings)")
     run.add_argument("--task", type=nonempty,
                      help="task distribution (see 'mlsh list'), e.g. moving_bandits, four_rooms")
+    run.add_argument("--preset", choices=PRESETS,
+                     help="default: the task's settings measured to work here; paper: the paper's table (both in "
+                          "'mlsh list'); a flag given wins over either (default: default)")
     run.add_argument("--master", type=nonempty, help=f"learner for the master (default {_default('master')})")
     run.add_argument("--sub", type=nonempty, help=f"learner for the sub-policies (default {_default('sub')})")
     for name, letter, what in (("num_subs", "K", "number of sub-policies"),
                                ("macro_duration", "N", "env steps per master decision"),
-                               ("warmup", "W", "master-only iterations per task"),
+                               ("warmup", "W", "master-only iterations per task (0: no warmup)"),
                                ("joint", "U", "joint iterations per task"),
                                ("rollout_steps", "D", "env steps per group per iteration"),
                                ("groups", "G", "groups, each on its own task"),
@@ -142,7 +146,7 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                                ("env_workers", None, "processes stepping the groups' envs in parallel, e.g. 2 on "
                                                      "2 cores for the 3D tasks; same results (0: in this process)")):
         label = f"{letter}, {what}" if letter else what
-        kind = SEED if name == "seed" else integer(0) if name == "env_workers" else POSITIVE
+        kind = SEED if name == "seed" else integer(0) if name in ("env_workers", "warmup") else POSITIVE
         run.add_argument("--" + name.replace("_", "-"), type=kind, dest=name, metavar=letter or "INT",
                          help=f"{label} (default {_default(name)})")
     run.add_argument("--random-choice-prob", type=PROBABILITY, metavar="P",
@@ -173,9 +177,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                     help="continue the run in DIR (writing into DIR); only " + ", ".join(
                         "--" + n.replace("_", "-") for n in RESUMABLE) + " may differ from the run's")
     io.add_argument("--eval-tasks", type=integer(0), metavar="T",
-                    help="after training, evaluate fresh masters on T unseen tasks (default: none)")
+                    help=f"after training, a fresh master on T unseen tasks, φ frozen (default {EVAL_TASKS}; 0: none)")
     io.add_argument("--eval-iterations", type=POSITIVE, metavar="I",
-                    help="master iterations per unseen task (default: W)")
+                    help="master iterations per unseen task (default: the paper's W of the task)")
 
 
 def add_eval_arguments(p: argparse.ArgumentParser) -> None:
@@ -406,8 +410,10 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"note: D={c.rollout_steps} runs as {per_group} env steps per group and iteration (a whole "
               f"{trainer.groups[0].steps} steps of each of the E={c.envs_per_group} envs)", file=sys.stderr)
     print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
-          f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} -> {out}",
-          file=sys.stderr)
+          f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} preset={c.preset}"
+          + "".join(f" {role}-opts={json.dumps(o)}"
+                    for role, o in (("master", c.master_opts), ("sub", c.sub_opts)) if o)
+          + f" -> {out}", file=sys.stderr)
     try:
         trainer.train(overwrite=getattr(args, "overwrite", False))
     except RunFolderError as exc:  # another process holds the folder, or a run appeared in it meanwhile
@@ -443,7 +449,7 @@ def _optional_plot(draw: Any, *args: Any) -> Path | None:
 
 def _eval_after_training(args: argparse.Namespace) -> list[str] | None:
     """The eval arguments --eval-tasks/--eval-iterations ask for (checked now, before training)."""
-    tasks, iterations = getattr(args, "eval_tasks", None), getattr(args, "eval_iterations", None)
+    tasks, iterations = getattr(args, "eval_tasks", EVAL_TASKS), getattr(args, "eval_iterations", None)
     if iterations is not None and iterations < 1:
         raise UsageError(f"--eval-iterations must be >= 1, got {iterations}")
     if not tasks:
@@ -483,6 +489,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     files += [png] if png else []
     print(format_eval(result))
     print("wrote " + ", ".join(str(f) for f in files))
+    summary = result.summary()
+    if "lifetime_fraction" in summary:
+        print(f"result: a fresh master's return over its {result.returns.shape[1]} iterations on "
+              f"{len(result.tasks)} unseen tasks is {summary['lifetime_fraction']:.3f} of the oracle "
+              f"({summary['final_fraction']:.3f} in the last iteration)")
     return 0
 
 
@@ -594,14 +605,15 @@ def _learner_rows(rows: list[tuple[str, str, str]]) -> list[list[str]]:
 def _task_rows(rows: list[tuple[str, str, str]]) -> list[list[str]]:
     from mlsh_core import registry
 
-    out = [["name", "provided by", "K", "N", "W", "U", "episode"]]
+    from mlsh_core.tasks import describe_presets
+
+    out = [["name", "provided by", "episode", "settings (default preset; where --preset paper differs)"]]
     for name, target, status in rows:
         if status != "ok":
             out.append([name, target, status])
             continue
         d = registry.load_task(name).defaults
-        out.append([name, target, *(str(v) for v in (d.num_subs, d.macro_duration, d.warmup, d.joint,
-                                                       d.episode_length))])
+        out.append([name, target, str(d.episode_length), describe_presets(d)])
     return out
 
 

@@ -9,7 +9,7 @@ pytest.importorskip("torch")
 pytestmark = [pytest.mark.torch, pytest.mark.slow]
 
 TINY = ["--groups", "2", "--envs-per-group", "4", "--rollout-steps", "200", "--warmup", "2", "--joint", "1",
-        "--checkpoint-every", "1"]
+        "--checkpoint-every", "1", "--eval-tasks", "0"]
 
 
 def mlsh(*args, cwd=None):
@@ -40,7 +40,7 @@ def test_resume_equals_uninterrupted(tmp_path):
     args = ["--task", "moving_bandits", *TINY, "--seed", "7"]
     assert mlsh(*args, "--total-steps", "2400", "--out", str(tmp_path / "full")).returncode == 0
     assert mlsh(*args, "--total-steps", "1200", "--out", str(tmp_path / "part")).returncode == 0
-    res = mlsh("--resume", str(tmp_path / "part"), "--total-steps", "2400")
+    res = mlsh("--resume", str(tmp_path / "part"), "--total-steps", "2400", "--eval-tasks", "0")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "full" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
 
@@ -67,7 +67,8 @@ def test_list_shows_learners_and_tasks():
     (["--task", "moving_bandits", "--master", "es"], "learner 'es' cannot be the master"),
     (["--task", "moving_bandits", "--macro-duration", "0"], "argument --macro-duration: must be an integer >= 1"),
     (["--task", "moving_bandits", "--num-subs", "-1"], "argument --num-subs: must be an integer >= 1"),
-    (["--task", "moving_bandits", "--warmup", "0"], "argument --warmup: must be an integer >= 1"),
+    (["--task", "moving_bandits", "--warmup", "-1"], "argument --warmup: must be an integer >= 0"),
+    (["--task", "moving_bandits", "--eval-tasks", "-1"], "argument --eval-tasks: must be an integer >= 0"),
     (["--task", "moving_bandits", "--rollout-steps", "0"], "argument --rollout-steps: must be an integer >= 1"),
     (["--task", "moving_bandits", "--master-opt", "nonsense=1"], "unknown option"),
     (["--task", "moving_bandits", "--master-opt", "novalue"], "KEY=VALUE"),

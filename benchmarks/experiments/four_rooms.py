@@ -65,7 +65,7 @@ def mlsh_run(task: str, master: str, sub: str, seed: int, total_steps: int | Non
              random_master: bool = True, **overrides) -> dict:
     """Meta-train, then fine-tune a fresh master per goal (φ frozen), a random master on the same φ, and the
     exact optimal-master ceiling of φ per goal."""
-    from mlsh_core.baselines import RandomChoice
+    from mlsh_learners.baseline_masters import RandomChoice
     from mlsh_core.evaluation import evaluate
     from mlsh_core.trainer import MetaTrainer, RunConfig
     from mlsh_envs.four_rooms import four_rooms_ceiling
@@ -122,7 +122,7 @@ def budget_sweep(seed: int, budgets: list[int]) -> list[dict]:
 def flat_ppo(task: str, seed: int, goals: list[int], iterations: int) -> list[float]:
     """A flat ppo-torch policy from scratch on each goal, ``iterations`` x D steps; the mean curve."""
     from mlsh_core import registry
-    from mlsh_core.baselines import FlatPolicy
+    from mlsh_tools.flat import FlatPolicy
     from mlsh_learners.ppo_torch import PPOTorch
 
     tasks = registry.load_task(task)()

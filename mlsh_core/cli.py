@@ -286,9 +286,9 @@ def read_config_file(path: str) -> dict[str, Any]:
 def _check_setting(path: str, key: str, value: Any, action: argparse.Action) -> Any:
     if isinstance(action, argparse._StoreFalseAction):  # --no-stagger: the file says stagger = true/false
         kind, ok = "true or false", isinstance(value, bool)
-    elif action.type is int:
+    elif getattr(action.type, "__name__", None) in ("int", "integer"):
         kind, ok = "an integer", isinstance(value, int) and not isinstance(value, bool)
-    elif action.type is float:
+    elif getattr(action.type, "__name__", None) in ("float", "number"):
         kind, ok = "a number", isinstance(value, (int, float)) and not isinstance(value, bool)
     else:
         kind, ok = "a string", isinstance(value, str)
@@ -296,7 +296,12 @@ def _check_setting(path: str, key: str, value: Any, action: argparse.Action) -> 
         kind, ok = f"one of {', '.join(action.choices)}", False
     if not ok:
         raise UsageError(f"--config {path}: {key} must be {kind}, got {value!r}")
-    return float(value) if action.type is float else value
+    if callable(action.type) and not isinstance(value, bool):  # the flag's own range check, on the file's value
+        try:
+            return action.type(str(value))
+        except argparse.ArgumentTypeError as exc:
+            raise UsageError(f"--config {path}: {key} {exc}") from None
+    return value
 
 
 def with_config_file(args: argparse.Namespace) -> argparse.Namespace:

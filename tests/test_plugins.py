@@ -96,7 +96,7 @@ def test_the_installed_task_is_listed_checked_and_trains_by_name(site, tmp_path)
     res = mlsh(site, "list", cwd=tmp_path)
     assert res.returncode == 0, res.stderr
     line = next(line for line in res.stdout.splitlines() if line.strip().startswith("corridor"))
-    assert "mlsh_corridor_example:CorridorTasks" in line and line.split()[2:7] == ["2", "5", "2", "5", "40"]
+    assert "mlsh_corridor_example:CorridorTasks" in line and line.split()[2:7] == ["40", "K=2", "N=5", "W=2", "U=5"]
     code = ("from gymnasium.utils.env_checker import check_env\n"
             "import numpy as np\n"
             "from mlsh_core import registry\n"

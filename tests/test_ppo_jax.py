@@ -293,4 +293,6 @@ def test_mixed_backends_train_checkpoint_and_resume(tmp_path, master, sub):
     assert main(["--resume", str(tmp_path / "part"), "--total-steps", "1200", "--eval-tasks", "0"]) == 0
     full = (tmp_path / "full" / "metrics.csv").read_text()
     assert full == (tmp_path / "part" / "metrics.csv").read_text()
-    assert len(full.splitlines()) == 1 + 6 * 2 and "sub0/policy_loss" in full.splitlines()[0]
+    header = full.splitlines()[0].split(",")
+    assert len(full.splitlines()) == 1 + 6 * 2
+    assert any(c.startswith("sub") and c.endswith("/policy_loss") for c in header)

@@ -88,12 +88,12 @@ def test_resume_refuses_flags_that_contradict_the_run(run, flags, named, capsys)
 
 
 def test_resume_applies_the_resumable_flags_and_accepts_the_runs_own_values(run):
-    # --groups 2 and --master-opt lr=0.01 (the default) repeat the run: fine
+    # --groups 2 and --master-opt lr=0.03 (the run's own: the task's default preset) repeat the run: fine
     assert main(["--resume", str(run), "--total-steps", str(STEPS + 160), "--checkpoint-every", "1",
-                 "--groups", "2", "--master-opt", "lr=0.01"]) == 0
+                 "--groups", "2", "--master-opt", "lr=0.03"]) == 0
     state = checkpoint.load(run / "checkpoint.mlsh")
     assert state["config"]["checkpoint_every"] == 1 and state["env_steps"] == STEPS + 160
-    assert json.loads((run / "config.json").read_text())["total_steps"] == STEPS + 160
+    assert json.loads((run / "config.json").read_text())["config"]["total_steps"] == STEPS + 160
 
 
 # ---- 4. learner options: each declared once with its range, checked before anything runs ----------------------
@@ -317,7 +317,7 @@ HUGE_SEED = str(10**30)
 TRAIN_ROWS = [
     *[(flag, v) for flag in ("--num-subs", "--macro-duration", "--warmup", "--joint", "--rollout-steps", "--groups",
                              "--envs-per-group", "--total-steps", "--checkpoint-every", "--eval-iterations")
-      for v in ("0", "-1", "x", "")],
+      for v in ("0", "-1", "x", "") if (flag, v) != ("--warmup", "0")],  # W=0: the no-warmup ablation
     ("--num-subs", "1000000"), ("--groups", "10000000"), ("--envs-per-group", "100000000"),
     ("--rollout-steps", "1000000000000"),
     ("--seed", "-1"), ("--seed", "x"), ("--seed", HUGE_SEED), ("--seed", ""),

@@ -220,10 +220,18 @@ def read_adam_state(saved: Mapping[str, Any], params: Mapping[str, np.ndarray]) 
             return adam_state(0, zeros, zeros)
         if len(indexed) != len(names):
             raise ValueError(f"the optimizer state has {len(indexed)} parameters, this learner {len(names)}")
-        saved = adam_state(int(np.asarray(indexed["0"]["step"])),
+        saved = adam_state(_step_count(indexed["0"]["step"]),
                            {k: indexed[str(i)]["exp_avg"] for i, k in enumerate(names)},
                            {k: indexed[str(i)]["exp_avg_sq"] for i, k in enumerate(names)})
     if set(saved["exp_avg"]) != set(names) or set(saved["exp_avg_sq"]) != set(names):
         raise ValueError(f"the optimizer state is for parameters {sorted(saved['exp_avg'])}, this learner has "
                          f"{sorted(names)}")
-    return adam_state(int(np.asarray(saved["step"])), saved["exp_avg"], saved["exp_avg_sq"])
+    return adam_state(_step_count(saved["step"]), saved["exp_avg"], saved["exp_avg_sq"])
+
+
+def _step_count(step: Any) -> int:
+    """Adam's step count from a scalar or a one-element array (torch saved it with shape (1,) in some runs)."""
+    value = np.asarray(step)
+    if value.size != 1:
+        raise ValueError(f"the optimizer state's step count must be one number, got an array of shape {value.shape}")
+    return int(value.reshape(-1)[0])

@@ -530,3 +530,22 @@ def test_trains_on_the_cores_views(switch_mode: str) -> None:
     for sub, view in zip(subs, sub_policy_views(rollout, switch_mode, gamma=0.99, lam=0.98)):
         stats = sub.update(view)
         assert len(view) == 0 or np.isfinite(stats["value_loss"])
+
+
+def test_old_torch_optimizer_layout_with_a_one_element_step_still_loads() -> None:
+    """Runs saved before the named Adam layout kept torch's state_dict, whose step count was sometimes
+    stored with shape (1,): such a checkpoint resumes with the same moments and step count."""
+    box = gym.spaces.Box(-1, 1, (2,), np.float32)
+    a, b = make("sub", box, seed=3), make("sub", box, seed=4)
+    a.update(random_view(a, seed=10))
+    state = copy.deepcopy(a.state())
+    named = state["optimizer"]
+    indexed = {str(i): {"step": np.asarray([named["step"]], np.float32), "exp_avg": named["exp_avg"][k],
+                        "exp_avg_sq": named["exp_avg_sq"][k]} for i, k in enumerate(a.parameters())}
+    state["optimizer"] = {"state": indexed, "param_groups": [{"lr": 3e-4}]}
+    b.load_state(state)
+    assert b.state()["optimizer"]["step"] == named["step"] > 0
+    assert_same_arrays(b.state()["optimizer"]["exp_avg"], named["exp_avg"])
+    state["optimizer"]["state"]["0"]["step"] = np.zeros(3)
+    with pytest.raises(ValueError, match="step count must be one number"):
+        b.load_state(state)

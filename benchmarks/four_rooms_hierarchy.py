@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from mlsh_learners.baseline_masters import RandomChoice
-from mlsh_tools.flat import FlatPolicy
+from mlsh_tools.flat import fine_tune_curves
 from mlsh_core.evaluation import evaluate
 from mlsh_core.trainer import MetaTrainer, RunConfig
 
@@ -72,12 +72,8 @@ def flat_from_scratch(iterations: int, seed: int) -> dict:
     rng = np.random.default_rng(EVAL_SEED)
     goals = [tasks.sample(rng) for _ in range(EVAL_TASKS)]
     start = time.time()
-    curves = []
-    for i, goal in enumerate(goals):
-        flat = FlatPolicy(tasks, PPOTorch, envs=d.envs_per_group, rollout_steps=d.rollout_steps, config=FLAT_CONFIG,
-                          seed=seed * 1000 + i)
-        curves.append([flat.iteration([goal])[0] for _ in range(iterations)])
-        flat.close()
+    curves = fine_tune_curves(tasks, PPOTorch, goals, iterations, envs=d.envs_per_group, rollout_steps=d.rollout_steps,
+                              config=FLAT_CONFIG, seeds=[seed * 1000 + i for i in range(len(goals))])
     return {"curve": np.mean(curves, axis=0), "eval_s": time.time() - start}
 
 

@@ -54,3 +54,25 @@ class FlatPolicy:
 
     def close(self) -> None:
         self.env.close()
+
+
+def fine_tune_curves(tasks: TaskDistribution, learner_cls: type[Learner], task_list: list[Task], iterations: int, *,
+                     envs: int, rollout_steps: int, config: dict[str, Any] | None = None,
+                     seeds: list[int] | None = None, start: FlatPolicy | None = None) -> np.ndarray:
+    """A flat policy's return curve on each task of ``task_list``: ``iterations`` updates of ``rollout_steps``
+    env steps each, over ``envs`` envs of ``tasks``. From scratch (seed ``seeds[i]`` for task i, default i), or,
+    with ``start``, fine-tuned from a copy of that trained policy (the shared-policy baseline; ``tasks`` may be
+    another distribution with the same spaces: a transfer). Returns (len(task_list), iterations)."""
+    seeds = list(range(len(task_list))) if seeds is None else seeds
+    if len(seeds) != len(task_list):
+        raise ValueError(f"need one seed per task: {len(task_list)} tasks, {len(seeds)} seeds")
+    curves = np.zeros((len(task_list), iterations))
+    for i, (task, seed) in enumerate(zip(task_list, seeds)):
+        flat = FlatPolicy(tasks, learner_cls, envs=envs, rollout_steps=rollout_steps, config=config, seed=seed)
+        try:
+            if start is not None:
+                flat.policy.load_state(start.policy.state())
+            curves[i] = [flat.iteration([task])[0] for _ in range(iterations)]
+        finally:
+            flat.close()
+    return curves

@@ -122,17 +122,13 @@ def budget_sweep(seed: int, budgets: list[int]) -> list[dict]:
 def flat_ppo(task: str, seed: int, goals: list[int], iterations: int) -> list[float]:
     """A flat ppo-torch policy from scratch on each goal, ``iterations`` x D steps; the mean curve."""
     from mlsh_core import registry
-    from mlsh_tools.flat import FlatPolicy
+    from mlsh_tools.flat import fine_tune_curves
     from mlsh_learners.ppo_torch import PPOTorch
 
     tasks = registry.load_task(task)()
     d = tasks.defaults
-    curves = []
-    for i, goal in enumerate(goals):
-        flat = FlatPolicy(tasks, PPOTorch, envs=d.envs_per_group, rollout_steps=d.rollout_steps, config=FLAT_CONFIG,
-                          seed=seed * 1000 + i)
-        curves.append([flat.iteration([goal])[0] for _ in range(iterations)])
-        flat.close()
+    curves = fine_tune_curves(tasks, PPOTorch, goals, iterations, envs=d.envs_per_group, rollout_steps=d.rollout_steps,
+                              config=FLAT_CONFIG, seeds=[seed * 1000 + i for i in range(len(goals))])
     return np.mean(curves, axis=0).tolist()
 
 

@@ -55,9 +55,12 @@ def analyse(out: Path, episodes: int, seed: int) -> dict:
     try:
         group = trainer.groups[0]
         for mode, master in (("forced", None), ("master", group.master)):
+            infos: list = []
             moved = render.displacements(env, trainer.subs, cfg.macro_duration, group.task, master,
-                                         episodes=episodes, seed=seed, master_env_id=int(group.env_ids[0]))
+                                         episodes=episodes, seed=seed, master_env_id=int(group.env_ids[0]),
+                                         final_infos=infos)
             rows[mode] = {k: v[:, :2] for k, v in moved.items()}
+            rows[f"{mode}_falls"] = [(k, int(info.get("falls", 0))) for k, info in infos]
         rows["task"] = group.task
     finally:
         env.close()
@@ -91,8 +94,14 @@ def report(rows: dict, out: Path) -> dict:
                 cos[f"{a}-{b}"] = float(means[a] @ means[b] / (na * nb)) if na > 0 and nb > 0 else float("nan")
         if cos:
             print("cosine between mean vectors: " + ", ".join(f"{p}: {c:.2f}" for p, c in cos.items()))
+        falls = rows.get(f"{mode}_falls", [])
+        by_sub = {k: [n for j, n in falls if j == k] for k in sorted({j for j, _ in falls}, key=str)}
+        if falls:  # the ant is put back on its feet when it tips over: how often, per 1000-step episode
+            print("falls per episode: " + ", ".join(f"{'master' if k is None else f'sub {k}'} "
+                                                     f"{np.mean(v):.2f}" for k, v in by_sub.items()))
         summary[mode] = {"mean": {str(k): v.tolist() for k, v in means.items()}, "cosine": cos,
-                         "count": {str(k): len(v) for k, v in rows[mode].items()}}
+                         "count": {str(k): len(v) for k, v in rows[mode].items()},
+                         "falls_per_episode": {str(k): float(np.mean(v)) for k, v in by_sub.items()}}
     _plot(rows, out / "displacements.png")
     return summary
 

@@ -85,7 +85,7 @@ def test_twowalk_reward_is_progress_toward_the_goal_minus_the_control_cost():
         _, r, _, _, info = env.step(action)
         after = math.hypot(*(info["agent_xy"] - np.asarray(goal)))
         clipped = np.clip(action, -1, 1)
-        assert r == pytest.approx((before - after) / u.dt - 0.1 * float(clipped @ clipped))
+        assert r == pytest.approx((before - after) / u.dt - 0.1 * float(clipped @ clipped) + 1.0)  # healthy
         np.testing.assert_array_equal(info["agent_xy"], u.agent_xy)
     env.reset()  # a reset without a task keeps the task
     assert u.task == goal
@@ -114,34 +114,62 @@ def test_twowalk_distance_reward_is_minus_the_distance():
         env.reset(seed=0, options={"task": goal})
         _, r, _, _, info = env.step(np.zeros(8, np.float32))
         d = math.hypot(*(info["agent_xy"] - np.asarray(goal)))
-        assert r == pytest.approx(-d / 10.0)
+        assert r == pytest.approx(-d / 10.0 + 1.0)  # plus the healthy bonus
     with pytest.raises(ValueError, match="reward must be one of"):
         gym.make("mlsh/AntTwowalk-v0", reward="speed")
     with pytest.raises(ValueError, match="ctrl_cost_weight"):
         gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=-1.0)
 
 
-def test_a_fallen_ant_is_put_back_on_its_feet_at_its_xy():
-    env = gym.make("mlsh/AntTwowalk-v0")
-    env.reset(seed=0)
-    u = env.unwrapped
+def _upside_down(u) -> np.ndarray:
     qpos = u.init_qpos.copy()
     qpos[0:3] = (1.0, 2.0, 0.4)
     qpos[3:7] = (0.0, 1.0, 0.0, 0.0)  # upside down
+    return qpos
+
+
+def test_a_fall_ends_the_episode_by_default_and_healthy_steps_earn_the_bonus():
+    env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0)
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert u.on_fall == "end" and u.healthy_reward == 1.0
+    _, r, terminated, _, _ = env.step(np.zeros(8))
+    assert not terminated and r == pytest.approx(1.0, abs=0.5)  # the bonus plus a little motion
+    u.set_state(_upside_down(u), np.zeros(u.model.nv))
+    u._last_distance = u.distance()
+    _, r, terminated, truncated, info = env.step(np.zeros(8))
+    assert terminated and not truncated and info["falls"] == 1 and r == pytest.approx(0.0, abs=0.5)
+    qpos = u.init_qpos.copy()
+    qpos[2] = 1.5  # too high: Ant-v5's height rule
+    u.set_state(qpos, np.zeros(u.model.nv))
+    assert not u.healthy()
+    with pytest.raises(ValueError, match="on_fall must be one of"):
+        gym.make("mlsh/AntTwowalk-v0", on_fall="stop")
+    with pytest.raises(ValueError, match="healthy_reward must be a finite number"):
+        gym.make("mlsh/AntTwowalk-v0", healthy_reward=float("nan"))
+
+
+def test_a_fallen_ant_is_put_back_on_its_feet_at_its_xy_with_on_fall_reset():
+    env = gym.make("mlsh/AntTwowalk-v0", on_fall="reset")
+    env.reset(seed=0)
+    u = env.unwrapped
+    assert u.healthy_reward == 0.0  # no bonus when nothing ends the episode
+    qpos = _upside_down(u)
     u.set_state(qpos, np.zeros(u.model.nv))
     assert u.fallen()
     _, _, terminated, truncated, info = env.step(np.zeros(8))
     assert not (terminated or truncated) and info["falls"] == 1 and not u.fallen()
     np.testing.assert_allclose(info["agent_xy"], (1.0, 2.0), atol=0.05)
-    off = gym.make("mlsh/AntTwowalk-v0", reset_when_fallen=False)
+    off = gym.make("mlsh/AntTwowalk-v0", on_fall="ignore")
     off.reset(seed=0)
     off.unwrapped.set_state(qpos, np.zeros(u.model.nv))
-    _, _, _, _, info = off.step(np.zeros(8))
-    assert info["falls"] == 0 and off.unwrapped.fallen()
+    _, _, terminated, _, info = off.step(np.zeros(8))
+    assert info["falls"] == 0 and off.unwrapped.fallen() and not terminated
+    assert gym.make("mlsh/AntObstacle-v0").unwrapped.on_fall == "reset"
 
 
 def test_bandits_pays_for_the_correct_goal_only():
-    env = gym.make("mlsh/AntBandits-v0", reward="distance")
+    env = gym.make("mlsh/AntBandits-v0", reward="distance", healthy_reward=0.0)
     for task, goal in enumerate(ant_env.BANDIT_GOALS):
         env.reset(seed=0, options={"task": task})
         place(env, *goal)
@@ -273,5 +301,5 @@ def test_tiny_mlsh_run_with_ppo_torch(task):
     assert any(r["phase"] == "joint" for r in rows)
     assert any(k.startswith("sub") and k.endswith("/policy_loss") for r in rows for k in r)
     assert all(math.isfinite(r["episode_return_mean"]) for r in rows)
-    if task != "ant_obstacle":  # random actions pay the control cost and make little progress
-        assert all(r["episode_return_mean"] < 0 for r in rows)
+    if task != "ant_obstacle":  # a healthy bonus of 1 per step, less the control cost, little progress
+        assert all(0 < r["episode_return_mean"] < 60 for r in rows)

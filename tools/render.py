@@ -43,6 +43,7 @@ class Episode:
     rewards: np.ndarray  # (T,)
     frames: list[np.ndarray] = field(default_factory=list)  # T + 1 frames (the first after reset) if rendered
     positions: list[Any] = field(default_factory=list)  # T + 1 agent positions (pixels or xy) if recorded
+    final_info: dict = field(default_factory=dict)  # the env's info after the episode's last step
 
     @property
     def ret(self) -> float:
@@ -65,6 +66,7 @@ class _Recorder(gym.Wrapper):
         self.frames: list[np.ndarray] = []
         self.positions: list[np.ndarray] = []
         self.rewards: list[float] = []
+        self.infos: list[dict] = []
 
     def _record(self) -> None:
         if self.draw:
@@ -80,6 +82,7 @@ class _Recorder(gym.Wrapper):
     def step(self, action: Any) -> tuple[Any, ...]:
         out = self.env.step(action)
         self.rewards.append(float(out[1]))
+        self.infos.append(out[4])
         self._record()
         return out
 
@@ -121,7 +124,8 @@ def episode(env: Any, subs: list, macro_duration: int, task: Task, *, master: An
     length = int(ended[0]) + 1 if ended.size else steps
     chosen = rollout.sub_choice[:length, 0].copy()
     frames = recorder.frames[:1] + [_with_strip(f, int(k)) for f, k in zip(recorder.frames[1:length + 1], chosen)]
-    return Episode(task, chosen, np.array(recorder.rewards[:length]), frames, recorder.positions[:length + 1])
+    return Episode(task, chosen, np.array(recorder.rewards[:length]), frames, recorder.positions[:length + 1],
+                   dict(recorder.infos[length - 1]) if recorder.infos else {})
 
 
 def _with_strip(frame: np.ndarray, k: int) -> np.ndarray:
@@ -245,12 +249,13 @@ def _draw_movement(background: np.ndarray, panels: list[list[np.ndarray]], path:
 
 def displacements(env: Any, subs: list, macro_duration: int, task: Task, master: Any = None, *, episodes: int = 4,
                   seed: int = 0, position: str = "agent_xy", master_env_id: int = 0,
-                  max_steps: int | None = None) -> dict[int, np.ndarray]:
+                  max_steps: int | None = None, final_infos: list | None = None) -> dict[int, np.ndarray]:
     """Displacement of the agent over each macro step, grouped by the sub-policy that acted in it.
 
     With a master, it chooses (``episodes`` episodes); without one, each sub-policy in turn is forced
     for ``episodes`` whole episodes. Returns k -> (macro steps, dim): the mean row is the direction
-    that sub-policy moves the agent in one macro step.
+    that sub-policy moves the agent in one macro step. ``final_infos``, if given, gets (forced sub-policy
+    or None, the env's info after the episode's last step) per episode (e.g. the Ant's ``falls``).
     """
     rng = np.random.default_rng(seed)
     out: dict[int, list[np.ndarray]] = {k: [] for k in range(len(subs))}
@@ -258,6 +263,8 @@ def displacements(env: Any, subs: list, macro_duration: int, task: Task, master:
     for forced in plays:
         ep = episode(env, subs, macro_duration, task, master=master, master_env_id=master_env_id, sub=forced,
                      seed=int(rng.integers(2**31)), render=False, position=position, max_steps=max_steps)
+        if final_infos is not None:
+            final_infos.append((forced, ep.final_info))
         pos = np.asarray(ep.positions)
         for start in range(0, len(ep.subs), macro_duration):
             stop = min(start + macro_duration, len(ep.subs))

@@ -18,11 +18,16 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   goal's axis - 0.1 sum(a^2)). -distance itself changes by hundredths per step and gave PPO almost no
   signal (an 8M-step Twowalk run learned no gait); it stays available as ``reward="distance"``
   (-d / ``distance_scale`` per step). The obstacle course is sparse (1 per step in the goal region).
-- Termination: none; episodes end at the time limit (1000 steps, 2000 for the obstacle course), so
-  every macro step of the master is N env steps. A fallen ant (torso tilted past 90 degrees, which it
-  cannot recover from) is put back on its feet at its xy instead, with ``reset_when_fallen`` (on by
-  default; ``info["falls"]`` counts them per episode): what Ant-v5's "healthy" termination is for,
-  without ending the episode inside a macro step.
+- Falls (``on_fall``): with ``"end"``, the default of Twowalk, Bandits and Maze, the episode ends
+  (``terminated``) when the ant is unhealthy, Ant-v5's rule: torso height outside [0.2, 1.0] m, or
+  the torso tilted past 90 degrees (which it cannot recover from); every healthy step then earns
+  ``healthy_reward`` (1, as Ant-v5), without which ending the episode would be the cheapest way out
+  of the control cost. With ``"reset"`` (the obstacle course's default) a tilted ant is put back on
+  its feet at its xy and the episode goes on; ``"ignore"`` does neither. ``info["falls"]`` counts
+  the falls of the episode. Why "end" by default: under "reset" the progress reward was gamed: a
+  Twowalk run's sub-policies, forced for whole episodes, tipped over 13-15 times per 1000 steps,
+  moving by tumbling and being stood up again for free. The master's view stays correct either way:
+  an episode that ends inside a macro step closes that macro step there.
 - ``env.unwrapped.agent_xy`` and ``info["agent_xy"]`` (reset and step) give the torso's xy.
 - ``joint_reset_every=J``: every J steps the ant is put back in its initial pose (height,
   orientation, joints, zero velocity) at its current xy (the original's obstacle-course rule, so a
@@ -70,6 +75,9 @@ KNOCKBACK_SPEED = 6.0  # m/s, horizontal, away from the enemy
 KNOCKBACK_LIFT = 2.0  # m/s, upward
 KNOCKBACK_COOLDOWN = 20  # steps (1 s) between two hits
 REWARDS = ("progress", "distance")
+ON_FALL = ("end", "reset", "ignore")
+HEALTHY_Z = (0.2, 1.0)  # Ant-v5's healthy torso heights (m)
+HEALTHY_REWARD = 1.0  # Ant-v5's, per healthy step when a fall ends the episode
 CTRL_COST_WEIGHT = 0.1  # the original code's Ant movement task
 
 
@@ -80,12 +88,13 @@ class AntEnv(MujocoEnv, utils.EzPickle):
     xml_file: str
     default_observe_xy = False
     default_joint_reset_every = 0
+    default_on_fall = "end"
 
     def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera_name: str = "overview", observe_xy: bool | None = None,
                  joint_reset_every: int | None = None, reset_noise_scale: float = 0.1,
                  reward: str = "progress", ctrl_cost_weight: float = CTRL_COST_WEIGHT,
-                 reset_when_fallen: bool = True) -> None:
+                 on_fall: str | None = None, healthy_reward: float | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if reward not in REWARDS:
@@ -93,13 +102,21 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         weight_ok = isinstance(ctrl_cost_weight, (int, float)) and math.isfinite(ctrl_cost_weight)
         if not (weight_ok and ctrl_cost_weight >= 0):
             raise ValueError(f"ctrl_cost_weight must be a finite number >= 0, got {ctrl_cost_weight!r}")
+        on_fall = self.default_on_fall if on_fall is None else on_fall
+        if on_fall not in ON_FALL:
+            raise ValueError(f"on_fall must be one of {ON_FALL}, got {on_fall!r}")
+        if healthy_reward is None:
+            healthy_reward = HEALTHY_REWARD if on_fall == "end" else 0.0
+        if isinstance(healthy_reward, bool) or not isinstance(healthy_reward, (int, float)) \
+                or not math.isfinite(healthy_reward):
+            raise ValueError(f"healthy_reward must be a finite number, got {healthy_reward!r}")
         utils.EzPickle.__init__(self, render_mode=render_mode, width=width, height=height, camera_name=camera_name,
                                 observe_xy=observe_xy, joint_reset_every=joint_reset_every,
                                 reset_noise_scale=reset_noise_scale, reward=reward,
-                                ctrl_cost_weight=ctrl_cost_weight, reset_when_fallen=reset_when_fallen)
+                                ctrl_cost_weight=ctrl_cost_weight, on_fall=on_fall, healthy_reward=healthy_reward)
         self.reward_kind = reward
         self.ctrl_cost_weight = float(ctrl_cost_weight)
-        self.reset_when_fallen = bool(reset_when_fallen)
+        self.on_fall, self.healthy_reward = on_fall, float(healthy_reward)
         self.observe_xy = self.default_observe_xy if observe_xy is None else bool(observe_xy)
         self.joint_reset_every = self.default_joint_reset_every if joint_reset_every is None else int(joint_reset_every)
         if self.joint_reset_every < 0:
@@ -191,20 +208,29 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         self._steps += 1
         self._after_physics()
+        terminated = False
         if self.joint_reset_every and self._steps % self.joint_reset_every == 0:
             self.reset_joints()
-        elif self.reset_when_fallen and self.fallen():
+        elif self.on_fall == "end":
+            terminated = not self.healthy()
+            self.falls += int(terminated)
+        elif self.on_fall == "reset" and self.fallen():
             self.reset_joints()
             self.falls += 1
         obs = self._get_obs()
-        reward = self._reward(a)
+        reward = self._reward(a) + (0.0 if terminated else self.healthy_reward)
         info = {"agent_xy": self.agent_xy, "falls": self.falls, **self._extra_info()}
-        return obs, reward, False, False, info
+        return obs, reward, terminated, False, info
 
     def fallen(self) -> bool:
         """The torso tilted past 90 degrees (its up axis points below the horizon)."""
         _, qx, qy, _ = self.data.qpos[3:7]
         return 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0
+
+    def healthy(self) -> bool:
+        """Ant-v5's healthy rule (a finite state, torso height in ``HEALTHY_Z``) and not tilted past 90 degrees."""
+        state_ok = bool(np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all())
+        return state_ok and HEALTHY_Z[0] <= self.data.qpos[2] <= HEALTHY_Z[1] and not self.fallen()
 
     def reset_joints(self) -> None:
         """Put the ant back in its initial pose, at rest, keeping its xy position."""
@@ -472,6 +498,7 @@ class AntObstacleEnv(AntEnv):
 
     xml_file = "obstacle.xml"
     default_joint_reset_every = 200
+    default_on_fall = "reset"  # the paper's course keeps the ant on its feet; its reward is sparse (no bonus)
 
     def _setup(self) -> None:
         body = self.model.body("enemy")

@@ -37,7 +37,7 @@ def plot_curves(curves: Mapping[str, np.ndarray], path: Path, *, xlabel: str, yl
     except ImportError:
         print("matplotlib is not installed (pip install 'mlsh[plots]'): no figure written")
         return None
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(8.4, 4.2))
     for name, ys in curves.items():
         ys = np.atleast_2d(np.asarray(ys, dtype=float))
         xs = np.asarray(x[name]) if x and name in x else np.arange(1, ys.shape[1] + 1)
@@ -50,7 +50,7 @@ def plot_curves(curves: Mapping[str, np.ndarray], path: Path, *, xlabel: str, yl
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title, fontsize=10)
-    ax.legend(fontsize=8, loc="best")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)  # off the curves and labels
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

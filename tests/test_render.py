@@ -85,6 +85,12 @@ def test_displacements_group_macro_steps_by_sub_policy():
     # forced: each sub 2 episodes of 7 steps -> macro steps of 3, 3, 1 steps; the agent moves +1 column a step
     assert {k: v.shape for k, v in moved.items()} == {0: (6, 2), 1: (6, 2)}
     assert sorted(moved[0][:, 1].tolist()) == [1, 1, 3, 3, 3, 3]
+    infos: list = []
+    only_0 = make_learner(role="master", space=gym.spaces.Discrete(2), action=0)  # always sub-policy 0: 1 has none
+    chosen = render.displacements(env, subs, 3, task=0, master=only_0, episodes=1, position="agent_pixel",
+                                  max_steps=20, final_infos=infos)
+    assert chosen[0].shape == (3, 2) and chosen[1].shape == (0, 2)
+    assert len(infos) == 1 and infos[0][0] is None and isinstance(infos[0][1], dict)
 
 
 class _OtherCount(CountTasks):

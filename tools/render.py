@@ -269,4 +269,5 @@ def displacements(env: Any, subs: list, macro_duration: int, task: Task, master:
         for start in range(0, len(ep.subs), macro_duration):
             stop = min(start + macro_duration, len(ep.subs))
             out[int(ep.subs[start])].append(pos[stop] - pos[start])
-    return {k: np.array(v).reshape(len(v), -1) for k, v in out.items()}
+    dim = next((len(d) for v in out.values() for d in v), 2)
+    return {k: np.array(v, dtype=float).reshape(len(v), dim) for k, v in out.items()}  # (0, dim): never chosen

@@ -26,8 +26,8 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   its feet at its xy and the episode goes on; ``"ignore"`` does neither. ``info["falls"]`` counts
   the falls of the episode. Why "end" by default: under "reset" a fall cost nothing, and a Twowalk
   run's sub-policies, forced for whole episodes, tipped over 13-15 times per 1000 steps (3.4M steps
-  in): their 3-4 m per macro step came from a gait that never had to stay upright. The master's view stays correct either way:
-  an episode that ends inside a macro step closes that macro step there.
+  in): their 3-4 m per macro step came from a gait that never had to stay upright. The master's
+  view stays correct either way: an episode that ends inside a macro step closes that macro step.
 - ``env.unwrapped.agent_xy`` and ``info["agent_xy"]`` (reset and step) give the torso's xy.
 - ``joint_reset_every=J``: every J steps the ant is put back in its initial pose (height,
   orientation, joints, zero velocity) at its current xy (the original's obstacle-course rule, so a

@@ -203,6 +203,8 @@ def run_experiment(task: str, title: str, settings: dict[str, Any], names: list[
     p.add_argument("--out", default="runs/paper", help="per-seed results are kept in OUT/TASK/ (reruns skip them)")
     p.add_argument("--docs", default=str(REPO / "docs"), help="where the figure goes, and results.md is updated")
     p.add_argument("--no-docs", action="store_true", help="write nothing into --docs")
+    p.add_argument("--report-only", action="store_true", help="run nothing: the table and figure of the results "
+                   "kept in --out, each method over the seeds it has")
     a = p.parse_args(argv)
     a.task = task
     import torch
@@ -218,6 +220,8 @@ def run_experiment(task: str, title: str, settings: dict[str, Any], names: list[
             if path.exists():
                 results[m][seed] = json.loads(path.read_text())
                 continue
+            if a.report_only:
+                continue
             t0 = time.time()
             row = table[m][1](task, seed, a.total_steps, a.eval_tasks, settings)
             row["wall_s"] = time.time() - t0
@@ -225,14 +229,18 @@ def run_experiment(task: str, title: str, settings: dict[str, Any], names: list[
             results[m][seed] = row
             print(f"seed {seed} {m}: mean {np.mean(row['curve']):.3f} 9th {row['curve'][-1]:.3f} "
                   f"({row['wall_s']:.0f} s)", flush=True)
+    a.methods = [m for m in a.methods if results[m]]
+    if not a.methods:
+        print(f"no results in {out} for seeds {a.seeds}")
+        return 1
     md = report(title, results, table, a, settings_text)
     print(md)
     (out / "results.md").write_text(md + "\n")
     if not a.no_docs:
         docs = Path(a.docs)
-        curves = {table[m][0]: np.array([results[m][s]["curve"] for s in a.seeds]) for m in a.methods}
+        curves = {table[m][0]: np.array([r["curve"] for r in results[m].values()]) for m in a.methods}
         png = plot_curves(curves, docs / f"{task}.png", xlabel="fine-tuning iteration on an unseen task (2000 env steps each)",
-                          ylabel="return / oracle", title=f"{title}: {len(a.seeds)} seed{'s' if len(a.seeds) > 1 else ''}, mean ± std, "
+                          ylabel="return / oracle", title=f"{title}: mean ± std over seeds (n in the legend), "
                           f"{a.eval_tasks} unseen tasks each", hlines={"oracle": 1.0})
         update_results_md(docs / "results.md", task, md)
         print(f"wrote {png}, {docs / 'results.md'}")
@@ -243,21 +251,28 @@ def report(title: str, results: dict[str, dict[int, dict]], table: dict, a: argp
     seeds = a.seeds
     rows = []
     for m in a.methods:
-        rs = [results[m][s] for s in seeds]
+        rs = [results[m][s] for s in sorted(results[m])]
         means = [float(np.mean(r["curve"])) for r in rs]
-        rows.append([table[m][0], mean_std(means), mean_std([r["curve"][-1] for r in rs]),
-                     " ".join(f"{x:.2f}" for x in means), f"{np.mean([r['train_s'] for r in rs]):.0f}",
-                     f"{np.mean([r['wall_s'] for r in rs]):.0f}"])
-    head = ["method", f"mean over {EVAL_ITERS} iterations / oracle", f"{EVAL_ITERS}th / oracle", "per seed",
+        rows.append([table[m][0], " ".join(map(str, sorted(results[m]))), mean_std(means),
+                     mean_std([r["curve"][-1] for r in rs]), " ".join(f"{x:.2f}" for x in means),
+                     f"{np.mean([r['train_s'] for r in rs]):.0f}", f"{np.mean([r['wall_s'] for r in rs]):.0f}"])
+    head = ["method", "seeds", f"mean over {EVAL_ITERS} iterations / oracle", f"{EVAL_ITERS}th / oracle", "per seed",
             "train s", "total s"]
     lines = [f"`python benchmarks/paper.py {a.task} --seeds {' '.join(map(str, seeds))} --total-steps "
              f"{a.total_steps}`", "", settings_text.strip(), "",
              markdown_table(head, rows)]
-    mean_of = {m: np.mean([np.mean(results[m][s]["curve"]) for s in seeds]) for m in a.methods}
-    if "mlsh" in mean_of:
-        ratios = [f"{table[m][0]} {mean_of['mlsh'] / mean_of[m]:.2f}x" for m in a.methods if m != "mlsh" and mean_of[m] > 0]
+    def mean_of(m: str, on: list[int]) -> float:
+        return float(np.mean([np.mean(results[m][s]["curve"]) for s in on]))
+
+    if "mlsh" in a.methods:  # each ratio over the seeds both methods have
+        ratios = []
+        for m in a.methods:
+            common = sorted(set(results["mlsh"]) & set(results[m]))
+            if m != "mlsh" and common and mean_of(m, common) > 0:
+                ratios.append(f"{table[m][0]} {mean_of('mlsh', common) / mean_of(m, common):.2f}x "
+                              f"(seed{'s' if len(common) > 1 else ''} {' '.join(map(str, common))})")
         lines += ["", "MLSH's mean over the fine-tuning iterations against each: " + ", ".join(ratios) + "."]
-    probes = [(m, s, results[m][s]["probe"]) for m in a.methods for s in seeds if "probe" in results[m][s]]
+    probes = [(m, s, results[m][s]["probe"]) for m in a.methods for s in sorted(results[m]) if "probe" in results[m][s]]
     if probes:
         lines += ["", "Probe (each sub-policy forced for whole episodes: the point its macro steps end nearest "
                   "most often, and how often): " + "; ".join(

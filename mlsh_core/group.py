@@ -14,7 +14,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mlsh_core import schedule
-from mlsh_core.learner import Learner
+from mlsh_core.learner import Learner, update_all
 from mlsh_core.rollout import Rollout, RolloutJob, collect_rollouts
 from mlsh_core.tasks import Task, TaskDistribution
 from mlsh_core.views import View, master_view, sub_policy_views
@@ -85,11 +85,22 @@ class Group:
 
     def finish_iteration(self, rollout: Rollout) -> GroupResult:
         """Update θ from the master view, cut the sub-policy views (joint phase), move the schedule on."""
-        phase = self.phase
+        return self.complete_iteration(rollout, self.master.update(self.master_update_view(rollout)))
+
+    def master_update_view(self, rollout: Rollout) -> View:
+        """The first half of ``finish_iteration``: check the rollout and cut the view θ learns from.
+
+        The trainer takes these views from all its groups and updates their masters in one
+        ``update_many`` call, then calls ``complete_iteration`` with each master's metrics.
+        """
         if not np.all(np.isfinite(rollout.rewards)):
             raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
                                      f"on task {self.task!r}")
-        master_metrics = self.master.update(master_view(rollout))
+        return master_view(rollout)
+
+    def complete_iteration(self, rollout: Rollout, master_metrics: dict[str, float]) -> GroupResult:
+        """The second half of ``finish_iteration``, after θ's update: the sub-policy views and the schedule."""
+        phase = self.phase
         views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam, env_return=self.sub_env_return)
                  if phase == schedule.JOINT else [])
         rets = rollout.episode_returns
@@ -125,3 +136,11 @@ class Group:
 
     def close(self) -> None:
         self.env.close()
+
+
+def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout]) -> list[GroupResult]:
+    """``finish_iteration`` of several groups, with all their masters updated in one ``update_many`` call
+    per master class (the same results as finishing them one after another)."""
+    views = [g.master_update_view(r) for g, r in zip(groups, rollouts)]
+    metrics = update_all([g.master for g in groups], views)
+    return [g.complete_iteration(r, m) for g, r, m in zip(groups, rollouts, metrics)]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import abc
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, ClassVar, Mapping
+from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -160,6 +160,29 @@ class Learner(abc.ABC):
     def update(self, view: "View") -> dict[str, float]:
         """Learn from this learner's view of the experience; return scalar losses/diagnostics."""
 
+    @classmethod
+    def act_many(cls, learners: Sequence["Learner"], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
+                 training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+        """``learners[i].act(obs_list[i], env_ids_list[i], training_list[i])`` for every i, in one call.
+
+        The rollout calls this once per step for all sub-policies (all learners of this class). A learner
+        may override it to act for all of them at once (stacked weights); it must give what the loop gives:
+        each learner draws from its own RNG streams, in the order of the list. The default is the loop.
+        """
+        return [learner.act(obs, env_ids, training)
+                for learner, obs, env_ids, training in zip(learners, obs_list, env_ids_list, training_list)]
+
+    @classmethod
+    def update_many(cls, learners: Sequence["Learner"], views: Sequence["View"]) -> list[dict[str, float]]:
+        """``learners[i].update(views[i])`` for every i (distinct learners of this class), in one call.
+
+        The trainer updates all masters that are due in an iteration with one call, and all sub-policies
+        with another. A learner may override it to update them together (stacked parameters); each keeps
+        its own parameters, optimizer state and RNG, and the results must be the loop's (to float32
+        rounding). The default is the loop.
+        """
+        return [learner.update(view) for learner, view in zip(learners, views)]
+
     @abc.abstractmethod
     def parameters(self) -> dict[str, np.ndarray]:
         """The policy's parameters as numpy arrays (what acting needs)."""
@@ -178,6 +201,33 @@ class Learner(abc.ABC):
     @abc.abstractmethod
     def load_state(self, state: Mapping[str, Any]) -> None:
         """Restore what ``state()`` returned."""
+
+
+def _by_class(learners: Sequence[Learner]) -> dict[type, list[int]]:
+    groups: dict[type, list[int]] = {}
+    for i, learner in enumerate(learners):
+        groups.setdefault(type(learner), []).append(i)
+    return groups
+
+
+def act_all(learners: Sequence[Learner], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
+            training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """Each learner's ``act`` on its own rows, through one ``act_many`` call per learner class (in list order)."""
+    out: list[Any] = [None] * len(learners)
+    for cls, idx in _by_class(learners).items():
+        for i, result in zip(idx, cls.act_many([learners[i] for i in idx], [obs_list[i] for i in idx],
+                                               [env_ids_list[i] for i in idx], [training_list[i] for i in idx])):
+            out[i] = result
+    return out
+
+
+def update_all(learners: Sequence[Learner], views: Sequence["View"]) -> list[dict[str, float]]:
+    """Each learner's ``update`` on its own view, through one ``update_many`` call per learner class."""
+    out: list[Any] = [None] * len(learners)
+    for cls, idx in _by_class(learners).items():
+        for i, metrics in zip(idx, cls.update_many([learners[i] for i in idx], [views[i] for i in idx])):
+            out[i] = metrics
+    return out
 
 
 def _check_option_type(learner: str, key: str, value: Any, default: Any) -> None:

@@ -15,7 +15,7 @@ import gymnasium as gym
 import numpy as np
 
 from mlsh_core.env_workers import RemoteVectorEnv
-from mlsh_core.learner import Learner
+from mlsh_core.learner import Learner, act_all
 
 
 @dataclass
@@ -90,7 +90,8 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
 def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, steps: int,
                      macro_duration: int) -> list[Rollout]:
     """Run several groups in lockstep: each group's env and master apart, each sub-policy once per step
-    over the rows of all groups where it is active (split only by ``train_subs``).
+    over the rows of all groups where it is active (split only by ``train_subs``), all sub-policies in
+    one ``act_many`` call.
 
     Batching the shared sub-policies across groups is what keeps the rollout near the env's own
     speed: an ``act`` call costs tens of µs whatever its batch, so G groups would pay G times more.
@@ -107,8 +108,9 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
             _master_choices(b, need, t)
             calls = [(k, flag, rows) for k in range(b.K) for flag in (False, True)
                      if (rows := np.flatnonzero((b.choice == k) & (b.train_rows == flag))).size]
-        for k, flag, rows in calls:
-            a, extras = subs[k].act(b.obs[rows], b.env_ids[rows], flag)
+        acted = act_all([subs[k] for k, _, _ in calls], [b.obs[rows] for _, _, rows in calls],
+                        [b.env_ids[rows] for _, _, rows in calls], [flag for _, flag, _ in calls])
+        for (_, _, rows), (a, extras) in zip(calls, acted):
             b.actions[rows] = np.asarray(a).reshape(b.act_rows_shape)
             _assign(b.sub_extras, extras, t, rows, (b.T, b.E))
         b.obs_buf[t], b.act_buf[t], b.choice_buf[t], b.start_buf[t] = b.obs, b.actions, b.choice, need

@@ -25,8 +25,8 @@ import gymnasium as gym
 import numpy as np
 
 from mlsh_core import checkpoint, registry, rundir, schedule
-from mlsh_core.group import Group, GroupResult
-from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode
+from mlsh_core.group import Group, GroupResult, finish_iterations
+from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode, update_all
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value, truncate_events
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.env_workers import EnvWorkers
@@ -268,13 +268,8 @@ class MetaTrainer:
         """One meta-iteration: every group's rollout and master update, then one φ update."""
         jobs = [g.begin_iteration() for g in self.groups]
         rollouts = collect_rollouts(jobs, self.subs, steps=self.groups[0].steps, macro_duration=self.cfg.macro_duration)
-        results = [g.finish_iteration(r) for g, r in zip(self.groups, rollouts)]
-        sub_metrics: list[dict[str, float]] = [{} for _ in self.subs]
-        joint = [r for r in results if r.phase == schedule.JOINT]
-        for k, sub in enumerate(self.subs):
-            views = [r.sub_views[k] for r in joint if len(r.sub_views[k])]
-            if views:
-                sub_metrics[k] = sub.update(View.concatenate(views))
+        results = finish_iterations(self.groups, rollouts)
+        sub_metrics = self._update_subs([r for r in results if r.phase == schedule.JOINT])
         for r in results:
             _check_finite(r.master_metrics, f"master of group {r.group}", self.master_cls.spec.diagnostics)
         for k, m in enumerate(sub_metrics):
@@ -282,6 +277,16 @@ class MetaTrainer:
         self.iteration += 1
         self.env_steps += sum(r.env_steps for r in results)
         return results, sub_metrics
+
+    def _update_subs(self, joint: list[GroupResult]) -> list[dict[str, float]]:
+        """φ's update: each sub-policy on the rows of all joint groups where it acted, all in one call."""
+        sub_metrics: list[dict[str, float]] = [{} for _ in self.subs]
+        due = [(k, View.concatenate(views)) for k in range(len(self.subs))
+               if (views := [r.sub_views[k] for r in joint if len(r.sub_views[k])])]
+        if due:
+            for (k, _), m in zip(due, update_all([self.subs[k] for k, _ in due], [v for _, v in due])):
+                sub_metrics[k] = m
+        return sub_metrics
 
     def rows(self, results: list[GroupResult], sub_metrics: list[dict[str, float]]) -> list[dict[str, Any]]:
         subs = {f"sub{k}/{name}": v for k, m in enumerate(sub_metrics) for name, v in m.items()}

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import copy
 import functools
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -154,6 +154,18 @@ def _update(params: dict, opt_state: Any, data: dict, rows: jax.Array, mask: jax
     return params, opt_state, outs
 
 
+# Several learners of the same architecture and hyperparameters in one call: the same functions mapped
+# over a leading learner axis (each learner's own parameters, Adam state, data and minibatch rows).
+@functools.partial(jax.jit, static_argnames="hp")
+def _evaluate_many(params: dict, obs: jax.Array, actions: jax.Array, next_obs: jax.Array, hp: _Static):
+    return jax.vmap(functools.partial(_evaluate, hp=hp))(params, obs, actions, next_obs)
+
+
+@functools.partial(jax.jit, static_argnames="hp")
+def _update_many(params: dict, opt_state: Any, data: dict, rows: jax.Array, mask: jax.Array, hp: _Static):
+    return jax.vmap(functools.partial(_update, hp=hp))(params, opt_state, data, rows, mask)
+
+
 def _pad(x: np.ndarray, size: int) -> np.ndarray:
     """Rows padded with zeros to ``size`` (zeros stay finite through every function here)."""
     if x.shape[0] == size:
@@ -161,6 +173,27 @@ def _pad(x: np.ndarray, size: int) -> np.ndarray:
     out = np.zeros((size,) + x.shape[1:], dtype=x.dtype)
     out[:x.shape[0]] = x
     return out
+
+
+def _pad_2d(x: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    out = np.zeros((rows, cols), dtype=x.dtype)
+    out[:x.shape[0], :x.shape[1]] = x
+    return out
+
+
+def _stack(trees: Sequence[Any]) -> Any:
+    """Pytrees of the same structure stacked on a new leading (learner) axis."""
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *trees)
+
+
+class _Prepared(NamedTuple):
+    """A view's rows as an update reads them (checked, normalised), before the padding."""
+
+    n: int
+    given: bool  # the view brings its own advantages and returns
+    obs: np.ndarray
+    actions: np.ndarray
+    next_obs: np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------- the learner
@@ -285,18 +318,14 @@ class PPOJax(Learner):
         n = len(view)
         if n == 0:
             return {}
-        cfg = self.config
-        given = ppo_common.check_view("ppo-jax", view)
-        actions = self._actions_array(view.actions, n)  # validated before anything changes
-        if cfg["normalize_obs"]:
-            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
-
+        cfg, b = self.config, self._prepare(view)
         size = bucket(n, _UPDATE_PER_OCTAVE)
-        obs, padded_actions = _pad(self.normalize(view.obs), size), _pad(actions, size)
+        obs, padded_actions = _pad(b.obs, size), _pad(b.actions, size)
         old_log_prob, old_values, next_values = _evaluate(self._params, obs, padded_actions,
-                                                          _pad(self.normalize(view.next_obs), size), self._hp)
+                                                          _pad(b.next_obs, size), self._hp)
         values = np.asarray(old_values)[:n]
-        advantages, returns = ppo_common.advantages_and_returns(view, cfg, values, np.asarray(next_values)[:n], given)
+        advantages, returns = ppo_common.advantages_and_returns(view, cfg, values, np.asarray(next_values)[:n],
+                                                                b.given)
 
         rows, mask = self._minibatch_rows(n)
         data = {"obs": obs, "actions": padded_actions, "old_log_prob": old_log_prob, "old_values": old_values,
@@ -307,9 +336,79 @@ class PPOJax(Learner):
         stats, valid, bad = np.asarray(stats, dtype=np.float64), np.asarray(valid), np.asarray(bad)
         if bad.any():
             raise ppo_common.loss_error("ppo-jax", self.context, cfg, *stats[int(np.argmax(bad)), :3])
+        return self._diagnostics(stats, valid, returns, values)
+
+    def _prepare(self, view: View) -> "_Prepared":
+        """Check the view (before anything changes), update the observation statistics, normalise its rows."""
+        n = len(view)
+        given = ppo_common.check_view("ppo-jax", view)
+        actions = self._actions_array(view.actions, n)
+        if self.config["normalize_obs"]:
+            self.obs_rms.update(np.asarray(view.obs).reshape(n, self._obs_dim))
+        return _Prepared(n, given, self.normalize(view.obs), actions, self.normalize(view.next_obs))
+
+    @staticmethod
+    def _diagnostics(stats: np.ndarray, valid: np.ndarray, returns: np.ndarray, values: np.ndarray
+                     ) -> dict[str, float]:
         _, policy_loss, value_loss, entropy, kl_sum, clipped, count = stats[valid].T
         return ppo_common.diagnostics(policy_loss.mean(), value_loss.mean(), entropy.mean(), kl_sum.sum() / count.sum(),
                                       clipped.sum() / count.sum(), returns, values)
+
+    @classmethod
+    def update_many(cls, learners: Sequence["PPOJax"], views: Sequence[View]) -> list[dict[str, float]]:
+        """``update`` of every learner on its view, as one jitted call mapped over the learners (``jax.vmap``).
+
+        Each learner keeps its own parameters, Adam state, statistics and minibatch RNG; the views are
+        padded to one size (masked rows, and masked no-op steps after a shorter plan), so every learner
+        gets the update ``update`` would give it, to float32 rounding (tests/test_ppo_jax.py). Learners
+        of different architectures or hyperparameters, and empty views, take the loop.
+        """
+        learners, out = list(learners), [{} for _ in views]
+        todo = [i for i, v in enumerate(views) if len(v)]
+        arch = {(lr._hp, lr._obs_dim, tuple(v.shape for v in lr._params.values())) for lr in learners}
+        if len(todo) < 2 or len(arch) > 1:
+            return [lr.update(v) for lr, v in zip(learners, views)]
+        batch = [learners[i]._prepare(views[i]) for i in todo]  # checks, statistics, normalised rows
+        size = bucket(max(b.n for b in batch), _UPDATE_PER_OCTAVE)
+        hp = learners[todo[0]]._hp
+        params = _stack([learners[i]._params for i in todo])
+        old_log_prob, old_values, next_values = _evaluate_many(
+            params, np.stack([_pad(b.obs, size) for b in batch]), np.stack([_pad(b.actions, size) for b in batch]),
+            np.stack([_pad(b.next_obs, size) for b in batch]), hp)
+        old_values_host, next_values_host = np.asarray(old_values), np.asarray(next_values)
+        data = {"obs": [], "actions": [], "advantages": [], "returns": []}
+        plans, results = [], []
+        for j, (i, b) in enumerate(zip(todo, batch)):
+            values = old_values_host[j, :b.n]
+            advantages, returns = ppo_common.advantages_and_returns(views[i], learners[i].config, values,
+                                                                    next_values_host[j, :b.n], b.given)
+            results.append((returns, values))
+            for key, value in (("obs", b.obs), ("actions", b.actions), ("advantages", advantages),
+                               ("returns", returns)):
+                data[key].append(_pad(value, size))
+            plans.append(learners[i]._minibatch_rows(b.n))
+        steps, width = max(r.shape[0] for r, _ in plans), max(r.shape[1] for r, _ in plans)
+        rows = np.stack([_pad_2d(r, steps, width) for r, _ in plans])
+        mask = np.stack([_pad_2d(m, steps, width) for _, m in plans])
+        stacked = {k: np.stack(v) for k, v in data.items()}
+        stacked.update(old_log_prob=old_log_prob, old_values=old_values)
+        opt_state = _stack([learners[i]._opt_state for i in todo])
+        params, opt_state, (stats, valid, bad) = _update_many(params, opt_state, stacked, rows, mask, hp)
+        params, opt_state = jax.tree.map(np.asarray, params), jax.tree.map(np.asarray, opt_state)
+        stats, valid, bad = np.asarray(stats, dtype=np.float64), np.asarray(valid), np.asarray(bad)
+        failed = None
+        for j, i in enumerate(todo):
+            learner = learners[i]
+            learner._opt_state = jax.tree.map(lambda x: jnp.asarray(x[j]), opt_state)
+            learner._set_params({k: v[j] for k, v in params.items()})
+            if bad[j].any():
+                failed = failed or (learner, stats[j, int(np.argmax(bad[j])), :3])
+                continue
+            out[i] = learner._diagnostics(stats[j], valid[j], *results[j])
+        if failed is not None:
+            learner, losses = failed
+            raise ppo_common.loss_error("ppo-jax", learner.context, learner.config, *losses)
+        return out
 
     def _epoch_permutations(self, n: int) -> list[np.ndarray]:
         """Each epoch's row order (a seam: the equality test gives both backends the same orders)."""

@@ -296,3 +296,36 @@ def test_mixed_backends_train_checkpoint_and_resume(tmp_path, master, sub):
     header = full.splitlines()[0].split(",")
     assert len(full.splitlines()) == 1 + 6 * 2
     assert any(c.startswith("sub") and c.endswith("/policy_loss") for c in header)
+
+
+def test_update_many_equals_the_loop():
+    """Learners updated together (vmapped, views of different sizes padded to one) end where each alone ends:
+    parameters, Adam state, statistics, RNG streams and the returned metrics, to float32 rounding."""
+    role, space, config = CASES[0]
+    looped = [make(PPOJax, role, space, config, seed=s) for s in (1, 2, 3)]
+    batched = [make(PPOJax, role, space, config, seed=s) for s in (1, 2, 3)]
+    views = [random_view(lr, n, seed=n) for lr, n in zip(looped, (300, 250, 130))]
+    for a, b in zip(looped, batched):  # the views' sampling moved the loop's acting RNG: move the batch's alike
+        b._rng.bit_generator.state = a._rng.bit_generator.state
+    want = [lr.update(v) for lr, v in zip(looped, views)]
+    got = PPOJax.update_many(batched, views)
+    for w, g in zip(want, got):
+        assert w.keys() == g.keys()
+        for k in w:
+            np.testing.assert_allclose(g[k], w[k], rtol=1e-5, atol=1e-6, err_msg=k)
+    for a, b in zip(looped, batched):
+        assert_close_params(b.parameters(), a.parameters(), atol=5e-6)
+        sa, sb = a.state(), b.state()
+        assert sa["optimizer"]["step"] == sb["optimizer"]["step"] > 0
+        for k in sa["optimizer"]["exp_avg"]:
+            np.testing.assert_allclose(sb["optimizer"]["exp_avg"][k], sa["optimizer"]["exp_avg"][k], atol=1e-6)
+        assert sa["shuffle_rng"] == sb["shuffle_rng"] and sa["numpy_rng"] == sb["numpy_rng"]
+        np.testing.assert_allclose(b.obs_rms.mean, a.obs_rms.mean)
+    # an empty view changes nothing and returns {}, as update does; the others are still updated together
+    before = batched[1].parameters()
+    v = views[1]
+    empty = View(v.obs[:0], v.actions[:0], v.rewards[:0], v.next_obs[:0], v.terminated[:0], v.ends[:0],
+                 v.durations[:0], v.env_ids[:0])
+    metrics = PPOJax.update_many(batched, [views[0], empty, views[2]])
+    assert metrics[1] == {} and metrics[0] and metrics[2]
+    assert_close_params(batched[1].parameters(), before, atol=0)

@@ -30,8 +30,35 @@ import optax  # noqa: E402
 from mlsh_backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,  # noqa: E402
                              diag_gaussian_sample_numpy, numpy_mlp_forward, stack_mlps_numpy)  # noqa: E402
 
+
+
+def _compilation_cache() -> str | None:
+    """Turn on jax's persistent compilation cache, so that a second run compiles nothing.
+
+    The folder is ``JAX_COMPILATION_CACHE_DIR`` when set (jax's own variable), else
+    ``$MLSH_JAX_CACHE``, else ``$XDG_CACHE_HOME/mlsh/jax`` (``~/.cache/mlsh/jax``);
+    ``MLSH_JAX_CACHE=off`` leaves it off. Every compile is kept (the learners' update compiles take
+    seconds, their act and evaluate compiles a fraction of one).
+    """
+    chosen = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.environ.get("MLSH_JAX_CACHE")
+    if chosen and chosen.lower() in ("off", "0", "none"):
+        return None
+    if not chosen:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        chosen = os.path.join(base, "mlsh", "jax")
+    try:
+        jax.config.update("jax_compilation_cache_dir", chosen)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    except (AttributeError, ValueError):  # a jax without these options: compile as before
+        return None
+    return chosen
+
+
+COMPILATION_CACHE = _compilation_cache()
+
 __all__ = [
-    "RunningMeanStd", "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
+    "COMPILATION_CACHE", "RunningMeanStd", "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
     "categorical_sample_numpy", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
     "diag_gaussian_sample_numpy", "init_optimizer_state", "linear_names", "make_optimizer", "mlp_apply", "mlp_init",
     "numpy_layers", "numpy_mlp_forward", "orthogonal", "params_from_numpy", "params_to_numpy", "stack_mlps_numpy",

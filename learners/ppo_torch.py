@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -238,6 +238,171 @@ class PPOTorch(Learner):
         optimizer_step()  # optimizer.step(), the same fused Adam kernel
         return policy_loss.detach(), value_loss.detach(), entropy.detach(), ratio.detach(), log_ratio.detach()
 
+    # ------------------------------------------------------------------------------------------ update_many
+
+    @classmethod
+    def update_many(cls, learners: Sequence["PPOTorch"], views: Sequence[View]) -> list[dict[str, float]]:
+        """``update`` of every learner on its view, with stacked parameters: one batched step for all.
+
+        G masters of ~30 minibatch steps each cost G x 30 torch steps of ~1 ms of per-op overhead in the
+        loop; stacked, each op runs once for all learners (batched matmuls on (L, rows, features)).
+        Each learner keeps its own parameters, Adam moments and step count (one fused Adam kernel over
+        the learners' rows), statistics and minibatch generator; views of different sizes are padded
+        and masked (masked means, no-op steps after a shorter plan). The result is each learner's
+        ``update`` to float32 rounding (tests/test_ppo_torch.py). A learner whose loss becomes non-finite
+        stops there (its earlier steps applied) while the others finish; then the error is raised.
+        Learners of different architectures or hyperparameters, and empty views, take the loop.
+        """
+        learners, out = list(learners), [{} for _ in views]
+        todo = [i for i, v in enumerate(views) if len(v)]
+
+        def key(lr: "PPOTorch") -> tuple:
+            return (lr._hp, lr._discrete, lr.config["lr"], lr.config["adam_eps"], lr.config["epochs"],
+                    tuple(tuple(p.shape) for p in lr._params))
+        if len(todo) < 2 or len({key(learners[i]) for i in todo}) > 1:
+            return [lr.update(v) for lr, v in zip(learners, views)]
+        group = [learners[i] for i in todo]
+        first, L = group[0], len(group)
+        hp = first._hp
+        prepared = [lr._prepare(views[i]) for lr, i in zip(group, todo)]  # checks, statistics, old policy
+        sizes = [len(views[i]) for i in todo]
+        width = max(sizes)
+
+        def stack_rows(tensors: list[torch.Tensor]) -> torch.Tensor:
+            out_t = tensors[0].new_zeros((L, width) + tuple(tensors[0].shape[1:]))
+            for j, t in enumerate(tensors):
+                out_t[j, :t.shape[0]] = t
+            return out_t
+        obs, actions, per_row = (stack_rows([p[c] for p in prepared]) for c in range(3))
+
+        # each learner's minibatch plan from its own generator: (L, steps, size) row indices and masks
+        plans = []
+        for lr, n in zip(group, sizes):
+            bounds = ppo_common.minibatch_bounds(lr.config, n)
+            cuts = np.diff(bounds)
+            which = np.repeat(np.arange(len(cuts)), cuts)
+            position = np.arange(n) - np.repeat(bounds[:-1], cuts)
+            plans.append((lr._epoch_permutations(n), which, position, len(cuts), int(cuts.max())))
+        steps = max(len(perms) * m for perms, _, _, m, _ in plans)
+        size = max(c for *_, c in plans)
+        rows = np.zeros((L, steps, size), np.int64)
+        mask = np.zeros((L, steps, size), np.float32)
+        for j, (perms, which, position, m, _) in enumerate(plans):
+            for e, perm in enumerate(perms):
+                rows[j, e * m + which, position] = perm.numpy()
+                mask[j, e * m + which, position] = 1.0
+        rows_t, mask_t = torch.from_numpy(rows), torch.from_numpy(mask)
+        counts = mask.sum(axis=2)  # (L, steps): 0 for a padding step
+        valid = counts > 0
+
+        # stacked parameters: one flat (L, P) leaf, each parameter a view of it
+        shapes = [tuple(p.shape) for p in first._params]
+        numels = [int(np.prod(sh)) for sh in shapes]
+        offsets = np.concatenate([[0], np.cumsum(numels)]).tolist()
+        with torch.no_grad():
+            flat = torch.stack([torch.cat([p.reshape(-1) for p in lr._params]) for lr in group])
+        flat.requires_grad_(True)
+        adam = [lr._adam_state() for lr in group]
+        names = list(first.parameters())
+        exp_avg = torch.stack([torch.from_numpy(np.concatenate([a["exp_avg"][k].reshape(-1) for k in names]))
+                               for a in adam])
+        exp_avg_sq = torch.stack([torch.from_numpy(np.concatenate([a["exp_avg_sq"][k].reshape(-1) for k in names]))
+                                  for a in adam])
+        step_counts = [torch.tensor(float(a["step"])) for a in adam]
+        views_of = [flat[:, a:b].view((L,) + sh) for a, b, sh in zip(offsets[:-1], offsets[1:], shapes)]
+        depth = len(first._policy_layers)
+        policy = [(views_of[2 * i], views_of[2 * i + 1]) for i in range(depth)]
+        value = [(views_of[2 * (depth + i)], views_of[2 * (depth + i) + 1]) for i in range(depth)]
+        log_std = None if first._discrete else views_of[4 * depth]
+        beta1, beta2 = first.optimizer.param_groups[0]["betas"]
+        lr_value, eps = float(first.config["lr"]), float(first.config["adam_eps"])
+        rows_of = [flat[j] for j in range(L)]
+        grads_of = None
+
+        arange = torch.arange(L).unsqueeze(1)
+        failed = [False] * L
+        failure: tuple[int, list[float]] | None = None
+        record = torch.zeros((steps, 6, L))  # policy, value, entropy, kl sum, clipped rows, count
+        for s in range(steps):
+            active = [j for j in range(L) if valid[j, s] and not failed[j]]
+            if not active:
+                continue
+            idx, m = rows_t[:, s], mask_t[:, s]
+            count = m.sum(1).clamp(min=1.0)
+            mb_obs, mb_actions, mb_rows = obs[arange, idx], actions[arange, idx], per_row[arange, idx]
+            old_log_prob, old_values, adv, returns = mb_rows.unbind(-1)
+            mean = lambda x: (x * m).sum(1) / count  # noqa: E731  (each learner's mean over its real rows)
+            if hp.minibatch_adv_norm:
+                centred = adv - mean(adv).unsqueeze(1)
+                adv = centred / (mean(centred.square()).sqrt().unsqueeze(1) + 1e-8)
+            head = _bmm_mlp(policy, mb_obs)
+            if first._discrete:
+                log_prob, entropy = categorical_log_prob_entropy(head, mb_actions, bool(hp.ent_coef))
+            else:
+                log_prob, entropy = diag_gaussian_log_prob_entropy(head, log_std.unsqueeze(1), mb_actions,
+                                                                   bool(hp.ent_coef))
+                entropy = entropy.expand_as(log_prob)
+            log_ratio = (log_prob - old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
+            ratio = log_ratio.exp()
+            policy_loss = mean(torch.max(-adv * ratio, -adv * ratio.clamp(1 - hp.clip, 1 + hp.clip)))
+            new_values = _bmm_mlp(value, mb_obs).squeeze(-1)
+            errors = (new_values - returns).square()
+            if hp.clip_vloss:
+                clipped = old_values + (new_values - old_values).clamp(-hp.clip, hp.clip)
+                errors = torch.max(errors, (clipped - returns).square())
+            value_loss = 0.5 * mean(errors)
+            entropy = mean(entropy)
+            loss = policy_loss + hp.vf_coef * value_loss
+            if hp.ent_coef:
+                loss = loss - hp.ent_coef * entropy
+            finite = torch.isfinite(loss).tolist()
+            for j in list(active):
+                if not finite[j]:
+                    failed[j] = True
+                    active.remove(j)
+                    if failure is None:
+                        failure = (j, [loss[j].item(), policy_loss[j].item(), value_loss[j].item()])
+            if not active:
+                continue
+            flat.grad = None
+            torch.where(torch.isfinite(loss), loss, torch.zeros_like(loss)).sum().backward()
+            with torch.no_grad():
+                grads = flat.grad
+                if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm_ on its parameters
+                    norms = torch.linalg.vector_norm(grads, 2.0, dim=1, keepdim=True)
+                    grads.mul_(torch.clamp((norms + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0))
+                grads_of = [grads[j] for j in active]
+                steps_active = [step_counts[j] for j in active]
+                torch._foreach_add_(steps_active, 1)
+                torch._fused_adam_([rows_of[j] for j in active], grads_of, [exp_avg[j] for j in active],
+                                   [exp_avg_sq[j] for j in active], [], steps_active, amsgrad=False, lr=lr_value,
+                                   beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
+                                   maximize=False, grad_scale=None, found_inf=None)
+                record[s] = torch.stack([policy_loss, value_loss, entropy, ((ratio - 1) - log_ratio).mul(m).sum(1),
+                                         ((ratio - 1).abs() > hp.clip).float().mul(m).sum(1), m.sum(1)])
+                for j in range(L):
+                    if j not in active:
+                        record[s, :, j] = 0.0
+                        valid[j, s] = False
+
+        flat_np, avg_np, sq_np = flat.detach().numpy(), exp_avg.numpy(), exp_avg_sq.numpy()
+        stats = record.numpy().astype(np.float64)
+        for j, (lr, i) in enumerate(zip(group, todo)):
+            unflat = lambda row: {k: row[a:b].reshape(sh).copy()  # noqa: E731
+                                  for k, a, b, sh in zip(names, offsets[:-1], offsets[1:], shapes)}
+            lr.load_parameters(unflat(flat_np[j]))
+            lr._load_adam_state(ppo_common.adam_state(int(step_counts[j].item()), unflat(avg_np[j]), unflat(sq_np[j])))
+            if failed[j]:
+                continue
+            pl, vl, ent, kl, clip_rows, n_rows = stats[valid[j], :, j].T
+            values, returns = prepared[j][3], prepared[j][4]
+            out[i] = ppo_common.diagnostics(pl.mean(), vl.mean(), ent.mean(), kl.sum() / n_rows.sum(),
+                                            clip_rows.sum() / n_rows.sum(), returns, values)
+        if failure is not None:
+            j, losses = failure
+            raise ppo_common.loss_error("ppo-torch", group[j].context, group[j].config, *losses)
+        return out
+
     def _epoch_permutations(self, n: int) -> list[torch.Tensor]:
         """Each epoch's row order (a seam: tests/test_ppo_jax.py gives both backends the same orders)."""
         return [torch.randperm(n, generator=self._shuffle) for _ in range(int(self.config["epochs"]))]
@@ -315,6 +480,14 @@ class PPOTorch(Learner):
         optimizer_state_from_numpy(self.optimizer, {"state": indexed, "param_groups": current["param_groups"]})
         for group in self.optimizer.param_groups:
             group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
+
+
+def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -> torch.Tensor:
+    """``mlp_forward`` of L stacked MLPs at once: x (L, rows, in), weights (L, out, in), biases (L, out)."""
+    *hidden, (w_out, b_out) = layers
+    for w, b in hidden:
+        x = torch.tanh(torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
+    return torch.baddbmm(b_out.unsqueeze(1), x, w_out.transpose(1, 2))
 
 
 class _Hyper(NamedTuple):

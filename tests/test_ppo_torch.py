@@ -530,3 +530,47 @@ def test_trains_on_the_cores_views(switch_mode: str) -> None:
     for sub, view in zip(subs, sub_policy_views(rollout, switch_mode, gamma=0.99, lam=0.98)):
         stats = sub.update(view)
         assert len(view) == 0 or np.isfinite(stats["value_loss"])
+
+
+# ---------------------------------------------------------------------------------------------- update_many
+
+UPDATE_MANY_CASES = [("master", gym.spaces.Discrete(5), {}),
+                     ("sub", gym.spaces.Box(-1, 1, (3,), np.float32),
+                      {"ent_coef": 0.01, "adv_norm": "minibatch", "init_log_std": -0.5}),
+                     ("sub", gym.spaces.Discrete(4), {"clip_vloss": False, "max_grad_norm": 0.0})]
+
+
+@pytest.mark.parametrize("role,space,config", UPDATE_MANY_CASES, ids=["master", "sub-box-entropy", "sub-noclip"])
+def test_update_many_equals_the_loop(role: str, space: gym.Space, config: dict) -> None:
+    """Learners updated together (stacked parameters, views of different sizes padded to one) end where each
+    alone ends: parameters, Adam moments and step, statistics, RNG streams and metrics, to float32 rounding."""
+    looped = [make(role, space, config, seed=s) for s in (1, 2, 3)]
+    batched = [make(role, space, config, seed=s) for s in (1, 2, 3)]
+    views = [random_view(a, n, seed=n) for a, n in zip(looped, (300, 250, 130))]
+    for a, b in zip(looped, batched):  # the views' sampling moved the loop's acting RNG: move the batch's alike
+        b._rng.bit_generator.state = a._rng.bit_generator.state
+    for _ in range(2):  # the second round starts from Adam state the first one left
+        want = [a.update(v) for a, v in zip(looped, views)]
+        got = PPOTorch.update_many(batched, views)
+        for w, g in zip(want, got):
+            assert w.keys() == g.keys()
+            for k in w:
+                np.testing.assert_allclose(g[k], w[k], rtol=1e-4, atol=1e-5, err_msg=k)
+        for a, b in zip(looped, batched):
+            sa, sb = a.state(), b.state()
+            for k, v in sa["parameters"].items():
+                np.testing.assert_allclose(sb["parameters"][k], v, rtol=0, atol=5e-5, err_msg=k)
+            assert sa["optimizer"]["step"] == sb["optimizer"]["step"] > 0
+            for k, v in sa["optimizer"]["exp_avg"].items():
+                np.testing.assert_allclose(sb["optimizer"]["exp_avg"][k], v, rtol=0, atol=1e-5, err_msg=k)
+            np.testing.assert_array_equal(sa["torch_rng"], sb["torch_rng"])
+            assert sa["numpy_rng"] == sb["numpy_rng"]
+            np.testing.assert_array_equal(a.obs_rms.mean, b.obs_rms.mean)
+        for a, b in zip(looped, batched):  # the next round from the same parameters (rounding does not compound)
+            b.load_state(a.state())
+    empty = views[1]
+    empty = make_view(empty.obs[:0], empty.actions[:0], empty.rewards[:0])
+    before = batched[1].parameters()
+    metrics = PPOTorch.update_many(batched, [views[0], empty, views[2]])
+    assert metrics[1] == {} and metrics[0] and metrics[2]
+    assert_same_arrays(batched[1].parameters(), before)

@@ -13,7 +13,7 @@ import numpy as np
 
 __all__ = ["NumpyLayers", "RunningMeanStd", "policy_head_gain", "categorical_sample_numpy", "derive_seeds",
            "diag_gaussian_sample_numpy",
-           "numpy_mlp_forward", "stack_mlps_numpy"]
+           "numpy_mlp_forward", "stack_mlps_numpy", "stacked_mlp_forward"]
 
 NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear
 
@@ -68,6 +68,50 @@ def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
         w[:wa.shape[0], :wa.shape[1]], w[wa.shape[0]:, wa.shape[1]:] = wa, wb
         layers.append((w, np.concatenate([ba, bb])))
     return layers
+
+
+_STACKS: dict[tuple[int, ...], tuple[list[NumpyLayers], NumpyLayers]] = {}  # a few recent stacks, by identity
+
+
+def _stacked_weights(layer_sets: list[NumpyLayers]) -> NumpyLayers:
+    """Layer i of every set stacked on a leading axis: (U, in, out) weights, (U, 1, out) biases.
+
+    Cached by the identity of the layer lists (a learner builds new lists when its weights change);
+    the cache holds the lists themselves, so an identity is never reused while cached.
+    """
+    key = tuple(id(ls) for ls in layer_sets)
+    hit = _STACKS.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], layer_sets)):
+        return hit[1]
+    stacked = [(np.stack([ls[i][0] for ls in layer_sets]), np.stack([ls[i][1] for ls in layer_sets])[:, None, :])
+               for i in range(len(layer_sets[0]))]
+    if len(_STACKS) >= 8:
+        _STACKS.pop(next(iter(_STACKS)))
+    _STACKS[key] = (list(layer_sets), stacked)
+    return stacked
+
+
+def stacked_mlp_forward(layer_sets: list[NumpyLayers], xs: list[np.ndarray],
+                        activation: Callable[[np.ndarray], np.ndarray] = np.tanh) -> list[np.ndarray]:
+    """``numpy_mlp_forward(layer_sets[u], xs[u])`` for every u, as one batched matmul per layer.
+
+    The MLPs must have the same shapes; each runs on its own rows (padded to the longest with zeros,
+    which are cut off again). Acting for K sub-policies costs one call per layer instead of K: on the
+    tens of rows of one env step, numpy's per-call cost is most of a forward.
+    """
+    rows = [x.shape[0] for x in xs]
+    width = max(rows)
+    x = np.zeros((len(xs), width, xs[0].shape[1]), dtype=np.float32)
+    for u, xu in enumerate(xs):
+        x[u, :xu.shape[0]] = xu
+    *hidden, (w_out, b_out) = _stacked_weights(layer_sets)
+    for w, b in hidden:
+        x = np.matmul(x, w)
+        x += b
+        x = activation(x, out=x)
+    x = np.matmul(x, w_out)
+    x += b_out
+    return [x[u, :n] for u, n in enumerate(rows)]
 
 
 def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:

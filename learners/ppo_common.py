@@ -7,11 +7,12 @@ parameters and whole learner states move between the two backends.
 """
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import gymnasium as gym
 import numpy as np
 
+from mlsh_backends.common import categorical_sample_numpy, diag_gaussian_sample_numpy, stacked_mlp_forward
 from mlsh_core.learner import ROLES, LearnerContext, Range
 from mlsh_core.views import View, gae
 
@@ -195,6 +196,50 @@ def loss_error(name: str, context: LearnerContext, cfg: Mapping[str, Any], loss:
         f"{name} ({context.role} {context.index}) loss became {loss} (policy {policy_loss}, value {value_loss}); the "
         f"update stopped at this minibatch (earlier steps were applied); try a lower lr (now {cfg['lr']}) or check "
         "the rewards' scale")
+
+
+# ---------------------------------------------------------------------------------------------- acting together
+
+def act_many(learners: Sequence[Any], obs_list: Sequence[np.ndarray]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+    """``act`` of several PPO learners (ppo-torch or ppo-jax, one architecture) on their own rows, with
+    one batched numpy forward per layer for all distinct learners (``stacked_mlp_forward``).
+
+    A learner that appears more than once (its rows split by ``training``) runs one forward over all
+    its rows. Each learner normalises with its own statistics and samples from its own Generator, call
+    by call in list order: the draws of the loop, so the actions are the loop's for the same seeds.
+    """
+    order: dict[int, int] = {}
+    for learner in learners:
+        order.setdefault(id(learner), len(order))
+    unique = list({id(lr): lr for lr in learners}.values())
+    normalized = [lr.normalize(obs) for lr, obs in zip(learners, obs_list)]
+    rows = [[] for _ in unique]
+    for i, lr in enumerate(learners):
+        rows[order[id(lr)]].append(i)
+    xs = [np.concatenate([normalized[i] for i in idx]) if len(idx) > 1 else normalized[idx[0]] for idx in rows]
+    heads = stacked_mlp_forward([lr._np_policy for lr in unique], xs)
+    values = stacked_mlp_forward([lr._np_value for lr in unique], xs)
+    out: list[Any] = [None] * len(learners)
+    for u, idx in enumerate(rows):
+        start = 0
+        for i in idx:
+            n = normalized[i].shape[0]
+            head, value = heads[u][start:start + n], values[u][start:start + n, 0]
+            start += n
+            lr = learners[i]
+            if lr._discrete:
+                actions = categorical_sample_numpy(head, lr._rng)
+                if lr._action_start:
+                    actions += lr._action_start
+            else:
+                actions = diag_gaussian_sample_numpy(head, lr._np_std, lr._rng).reshape((-1,) + lr._action_shape)
+            out[i] = (actions, {"value": value.astype(np.float32)})
+    return out
+
+
+def same_architecture(learners: Sequence[Any]) -> bool:
+    shapes = {tuple(w.shape for w, _ in lr._np_policy + lr._np_value) for lr in learners}
+    return len(shapes) == 1
 
 
 # ---------------------------------------------------------------------------------------------- Adam state

@@ -306,6 +306,15 @@ class PPOJax(Learner):
         log_prob, values, _ = _evaluate(self._params, _pad(x, size), _pad(a, size), _pad(x, size), self._hp)
         return np.asarray(log_prob)[:n], np.asarray(values)[:n]
 
+    @classmethod
+    def act_many(cls, learners: Sequence[Learner], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
+                 training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+        """``act`` of every learner on its rows, one batched numpy forward for all (``ppo_common.act_many``):
+        the loop's actions (each learner's own statistics and RNG), to float32 rounding of the values."""
+        if len({id(lr) for lr in learners}) < 2 or not ppo_common.same_architecture(learners):
+            return super().act_many(learners, obs_list, env_ids_list, training_list)
+        return ppo_common.act_many(learners, obs_list)
+
     # ------------------------------------------------------------------------------------------ update
 
     def update(self, view: View) -> dict[str, float]:

@@ -148,6 +148,15 @@ class PPOTorch(Learner):
             actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
         return actions, {"value": value.astype(np.float32)}
 
+    @classmethod
+    def act_many(cls, learners: Sequence[Learner], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
+                 training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
+        """``act`` of every learner on its rows, one batched numpy forward for all (``ppo_common.act_many``):
+        the loop's actions (each learner's own statistics and RNG), to float32 rounding of the values."""
+        if len({id(lr) for lr in learners}) < 2 or not ppo_common.same_architecture(learners):
+            return super().act_many(learners, obs_list, env_ids_list, training_list)
+        return ppo_common.act_many(learners, obs_list)
+
     # ------------------------------------------------------------------------------------------ update
 
     def update(self, view: View) -> dict[str, float]:

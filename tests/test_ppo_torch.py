@@ -574,3 +574,30 @@ def test_update_many_equals_the_loop(role: str, space: gym.Space, config: dict) 
     metrics = PPOTorch.update_many(batched, [views[0], empty, views[2]])
     assert metrics[1] == {} and metrics[0] and metrics[2]
     assert_same_arrays(batched[1].parameters(), before)
+
+
+def test_act_many_gives_the_loops_actions_and_rng_streams() -> None:
+    """One batched forward for all sub-policies: the same actions as each learner's own act (its statistics,
+    its RNG), call by call, also for a learner whose rows come in two calls; values to float32 rounding."""
+    for space in (gym.spaces.Discrete(4, start=2), gym.spaces.Box(-1, 1, (3,), np.float32)):
+        looped = [make("sub", space, seed=s) for s in (4, 5, 6)]
+        batched = [make("sub", space, seed=s) for s in (4, 5, 6)]
+        for a, b in zip(looped, batched):  # distinct normalisers: each learner must use its own
+            view = random_view(a, 50, seed=a.seed)
+            b._rng.bit_generator.state = a._rng.bit_generator.state
+            a.update(view)
+            b.load_state(a.state())
+        rng = np.random.default_rng(0)
+        for step in range(5):
+            who = [0, 0, 2, 1] if step % 2 else [1, 2]  # learner 0 twice (its rows split by the training flag)
+            obs = [rng.normal(1.0, 2.0, (int(rng.integers(1, 40)), 6)).astype(np.float32) for _ in who]
+            ids = [np.arange(len(o)) for o in obs]
+            flags = [bool(i % 2) for i in range(len(who))]
+            want = [looped[k].act(o, e, f) for k, o, e, f in zip(who, obs, ids, flags)]
+            got = PPOTorch.act_many([batched[k] for k in who], obs, ids, flags)
+            for (wa, wx), (ga, gx) in zip(want, got):
+                assert ga.dtype == wa.dtype and ga.shape == wa.shape
+                np.testing.assert_allclose(ga, wa, rtol=0, atol=1e-5)
+                np.testing.assert_allclose(gx["value"], wx["value"], rtol=1e-5, atol=1e-5)
+        for a, b in zip(looped, batched):
+            assert a._rng.bit_generator.state == b._rng.bit_generator.state

@@ -98,3 +98,33 @@ def test_lockstep_groups_equal_solo_rollouts_and_batch_the_sub_policies():
     before = sum(s.calls for s in subs)
     collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], True)], subs, steps=12, macro_duration=3)
     assert sum(s.calls for s in subs) - before <= 12 * 2
+
+
+def test_batched_sub_policies_act_as_the_loop():
+    """The rollout's one act_many call for all PPO sub-policies gives the rollout of one act call each."""
+    pytest.importorskip("torch")
+    from mlsh_core.learner import Learner, LearnerContext
+    from mlsh_core.rollout import RolloutJob, collect_rollouts
+    from mlsh_learners.ppo_torch import PPOTorch
+    from mlsh_envs.moving_bandits import MovingBanditsTasks
+
+    class Looped(PPOTorch):
+        act_many = classmethod(Learner.act_many.__func__)  # the protocol's default: one act per call
+
+    tasks = MovingBanditsTasks()
+    env = tasks.make_vec(4)
+    ctx = LearnerContext(role="sub", index=0, num_envs=8, macro_duration=5, warmup=1, joint=1, rollout_steps=40)
+    space, actions = env.single_observation_space, env.single_action_space
+
+    def rollouts(cls):
+        subs = [cls(space, actions, ctx, {}, 10 + k) for k in range(3)]
+        masters = [cls(space, gym.spaces.Discrete(3), ctx, {}, g) for g in range(2)]
+        jobs = [RolloutJob(tasks.make_vec(4), m, tasks.sample(np.random.default_rng(g)), np.random.default_rng(g),
+                           np.arange(4) + 4 * g, 0.2, train_subs=bool(g)) for g, m in enumerate(masters)]
+        return collect_rollouts(jobs, subs, steps=30, macro_duration=5)
+
+    for a, b in zip(rollouts(Looped), rollouts(PPOTorch)):
+        for name in ("obs", "actions", "rewards", "sub_choice", "macro_start"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        np.testing.assert_allclose(a.sub_extras["value"], b.sub_extras["value"], rtol=1e-5, atol=1e-6)
+    env.close()

@@ -128,39 +128,64 @@ def rollout_rate(tasks, seconds: float) -> Rate:
 
 
 @contextlib.contextmanager
-def timed_loop_parts() -> Iterator[tuple[dict[str, float], dict[str, int]]]:
-    """Accumulate wall time of the loop's parts by wrapping the calls the core makes (restored after)."""
+def timed_loop_parts(learners: tuple[str, ...]) -> Iterator[tuple[dict[str, float], dict[str, int]]]:
+    """Accumulate wall time of the loop's parts by wrapping the calls the core makes (restored after).
+
+    An update is timed at the outermost of ``update_many`` (all due learners of one role in one call)
+    and ``update`` (a default ``update_many`` calls it per learner); ``calls`` counts learners updated.
+    """
     times: dict[str, float] = defaultdict(float)
     calls: dict[str, int] = defaultdict(int)
-    cls = registry.load_learner(LEARNER)
+    classes = {registry.load_learner(name) for name in learners}
     saved = {"rollout": trainer_module.collect_rollouts, "master_view": group_module.master_view,
-             "sub_policy_views": group_module.sub_policy_views, "update": cls.update}
+             "sub_policy_views": group_module.sub_policy_views}
+    saved_cls = {cls: {k: cls.__dict__.get(k) for k in ("update", "update_many")} for cls in classes}
+    depth = [0]
 
-    def timed(key: str, fn: Callable) -> Callable:
+    def timed(key: str, fn: Callable, count: Callable[..., int] = lambda *a, **k: 1) -> Callable:
         def wrapper(*args: Any, **kwargs: Any) -> Any:
+            if depth[0]:
+                return fn(*args, **kwargs)
+            depth[0] += 1
             start = time.perf_counter()
             try:
                 return fn(*args, **kwargs)
             finally:
+                depth[0] -= 1
                 times[key] += time.perf_counter() - start
-                calls[key] += 1
+                calls[key] += count(*args, **kwargs)
         return wrapper
 
-    def update(self, view):
-        key = "master updates" if self.context.role == "master" else "sub updates"
-        return timed(key, saved["update"])(self, view)
+    def role_key(learner) -> str:
+        return "master updates" if learner.context.role == "master" else "sub updates"
 
     trainer_module.collect_rollouts = timed("rollouts", saved["rollout"])
     group_module.master_view = timed("views", saved["master_view"])
     group_module.sub_policy_views = timed("views", saved["sub_policy_views"])
-    cls.update = update
+    for cls in classes:
+        update, update_many = cls.update, cls.update_many.__func__
+
+        def timed_update(self, view, _update=update):
+            return timed(role_key(self), _update)(self, view)
+
+        def timed_update_many(klass, learners, views, _many=update_many):
+            if not learners:
+                return _many(klass, learners, views)
+            return timed(role_key(learners[0]), _many, lambda k, ls, vs: len(ls))(klass, learners, views)
+
+        cls.update, cls.update_many = timed_update, classmethod(timed_update_many)
     try:
         yield times, calls
     finally:
         trainer_module.collect_rollouts = saved["rollout"]
         group_module.master_view = saved["master_view"]
         group_module.sub_policy_views = saved["sub_policy_views"]
-        cls.update = saved["update"]
+        for cls, attrs in saved_cls.items():
+            for k, v in attrs.items():
+                if v is None:
+                    delattr(cls, k)
+                else:
+                    setattr(cls, k, v)
 
 
 class _Enough(Exception):
@@ -176,10 +201,10 @@ class LoopResult:
     ms_per_update: dict[str, float]
 
 
-def loop_rate(task: str, seconds: float, min_iterations: int) -> LoopResult:
-    """``MetaTrainer(RunConfig(task=task)).train()`` from scratch, stopped after ``seconds`` (and at least
-    ``min_iterations`` meta-iterations) through its ``on_iteration`` hook."""
-    trainer = MetaTrainer(RunConfig(task=task, total_steps=10**12))
+def loop_rate(task: str, seconds: float, min_iterations: int, learner: str = LEARNER) -> LoopResult:
+    """``MetaTrainer(RunConfig(task=task, master=learner, sub=learner)).train()`` from scratch, stopped after
+    ``seconds`` (and at least ``min_iterations`` meta-iterations) through its ``on_iteration`` hook."""
+    trainer = MetaTrainer(RunConfig(task=task, total_steps=10**12, master=learner, sub=learner))
     phases: list[str] = []
     start = time.perf_counter()
 
@@ -188,7 +213,7 @@ def loop_rate(task: str, seconds: float, min_iterations: int) -> LoopResult:
         if time.perf_counter() - start >= seconds and trainer.iteration >= min_iterations:
             raise _Enough
 
-    with timed_loop_parts() as (times, calls), contextlib.redirect_stderr(io.StringIO()):  # no progress lines
+    with timed_loop_parts((learner,)) as (times, calls), contextlib.redirect_stderr(io.StringIO()):  # no progress lines
         start = time.perf_counter()
         try:
             trainer.train(on_iteration)
@@ -198,7 +223,7 @@ def loop_rate(task: str, seconds: float, min_iterations: int) -> LoopResult:
     trainer.close()
     parts = {k: times.get(k, 0.0) for k in ("rollouts", "master updates", "sub updates", "views")}
     parts["other"] = elapsed - sum(parts.values())
-    per_call = {k: 1e3 * times[k] / calls[k] for k in ("master updates", "sub updates") if calls.get(k)}
+    per_call = {k: 1e3 * times[k] / calls[k] for k in ("master updates", "sub updates") if calls.get(k)}  # per learner
     return LoopResult(Rate(trainer.env_steps, elapsed), trainer.iteration, phases.count("joint") / len(phases),
                       {k: v / elapsed for k, v in parts.items()}, per_call)
 
@@ -244,6 +269,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seconds", type=float, default=None, help="target seconds per measurement (default 10, "
                                                                      "--quick 1.5)")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--learners", nargs="+", default=["ppo-torch", "ppo-jax"],
+                        help="the learner(s) of the training loop, at both levels, one loop each")
     parser.add_argument("--no-sb3", action="store_true", help="skip the Stable-Baselines3 baseline")
     parser.add_argument("--rollout-only", action="store_true",
                         help="only raw env and hierarchical rollout (e.g. --tasks ant_twowalk: the 3D tasks' check)")
@@ -270,33 +297,37 @@ def main(argv: list[str] | None = None) -> None:
               f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= {target})", flush=True)
         if args.rollout_only:
             continue
-        loop = loop_rate(name, seconds, min_iterations=2 if args.quick else d.warmup + d.joint)
-        print(f"  training loop (MetaTrainer.train)     {fmt_rate(loop.rate)}   {loop.iterations} meta-iterations, "
-              f"{100 * loop.joint_share:.0f}% of group-iterations in the joint phase", flush=True)
-        print("    time split: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in loop.split.items())
-              + "; per update: " + ", ".join(f"{k.split()[0]} {v:.1f} ms" for k, v in loop.ms_per_update.items()),
-              flush=True)
+        loops = {}
+        for learner in args.learners:
+            loop = loops[learner] = loop_rate(name, seconds, 2 if args.quick else d.warmup + d.joint, learner)
+            print(f"  training loop, {learner:<9} (train)   {fmt_rate(loop.rate)}   {loop.iterations} "
+                  f"meta-iterations, {100 * loop.joint_share:.0f}% of group-iterations in the joint phase", flush=True)
+            print("    time split: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in loop.split.items())
+                  + "; per learner update: "
+                  + ", ".join(f"{k.split()[0]} {v:.1f} ms" for k, v in loop.ms_per_update.items()), flush=True)
         sb3 = "skipped (--no-sb3)" if args.no_sb3 else sb3_rate(tasks, seconds)
-        ratio = loop.rate.per_second / sb3.per_second if isinstance(sb3, Rate) else float("nan")
-        print(f"  SB3 PPO learn (same batch settings)   {fmt_rate(sb3)}"
-              + (f"   loop/SB3 {ratio:.1f}x (target >= 10x)" if isinstance(sb3, Rate) else ""), flush=True)
-        rows.append((name, raw, roll, loop, sb3))
+        print(f"  SB3 PPO learn (same batch settings)   {fmt_rate(sb3)}", flush=True)
+        if isinstance(sb3, Rate):
+            for learner, loop in loops.items():
+                print(f"    loop/SB3 with {learner}: {loop.rate.per_second / sb3.per_second:.1f}x", flush=True)
+        for learner, loop in loops.items():
+            rows.append((name, learner, raw, roll, loop, sb3))
 
     if args.rollout_only:
         print(f"\ntotal {time.perf_counter() - begin:.0f} s")
         return
-    print("\n| task | raw env steps/s | rollout steps/s | rollout/raw | loop steps/s | SB3 PPO steps/s | loop/SB3 "
-          "| loop time: rollouts / master upd / sub upd / views / other |")
-    print("|---|---|---|---|---|---|---|---|")
-    for name, raw, roll, loop, sb3 in rows:
+    print("\n| task | learner | raw env steps/s | rollout steps/s | rollout/raw | loop steps/s | SB3 PPO steps/s "
+          "| loop/SB3 | loop time: rollouts / master upd / sub upd / views / other |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, learner, raw, roll, loop, sb3 in rows:
         sb3_s = f"{sb3.per_second:,.0f}" if isinstance(sb3, Rate) else "n/a"
         ratio = f"{loop.rate.per_second / sb3.per_second:.1f}x" if isinstance(sb3, Rate) else "n/a"
         shares = " / ".join(f"{100 * loop.split[k]:.0f}%" for k in ("rollouts", "master updates", "sub updates",
                                                                       "views", "other"))
-        print(f"| {name} | {raw.per_second:,.0f} | {roll.per_second:,.0f} | {roll.per_second / raw.per_second:.2f} "
-              f"| {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} | {shares} |")
+        print(f"| {name} | {learner} | {raw.per_second:,.0f} | {roll.per_second:,.0f} "
+              f"| {roll.per_second / raw.per_second:.2f} | {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} | {shares} |")
     print(f"\ntotal {time.perf_counter() - begin:.0f} s; torch threads at the end: {torch.get_num_threads()}")
-    for name, *_, sb3 in rows:
+    for name, _, *_, sb3 in rows[::max(1, len(args.learners))]:
         if isinstance(sb3, str):
             print(f"SB3 for {name}: {sb3}")
 

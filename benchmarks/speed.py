@@ -325,7 +325,8 @@ def main(argv: list[str] | None = None) -> None:
         shares = " / ".join(f"{100 * loop.split[k]:.0f}%" for k in ("rollouts", "master updates", "sub updates",
                                                                       "views", "other"))
         print(f"| {name} | {learner} | {raw.per_second:,.0f} | {roll.per_second:,.0f} "
-              f"| {roll.per_second / raw.per_second:.2f} | {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} | {shares} |")
+              f"| {roll.per_second / raw.per_second:.2f} | {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} "
+              f"| {shares} |")
     print(f"\ntotal {time.perf_counter() - begin:.0f} s; torch threads at the end: {torch.get_num_threads()}")
     for name, _, *_, sb3 in rows[::max(1, len(args.learners))]:
         if isinstance(sb3, str):

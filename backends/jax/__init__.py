@@ -58,7 +58,8 @@ def _compilation_cache() -> str | None:
 COMPILATION_CACHE = _compilation_cache()
 
 __all__ = [
-    "COMPILATION_CACHE", "RunningMeanStd", "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
+    "COMPILATION_CACHE", "RunningMeanStd",
+    "adam_state_from_numpy", "adam_state_to_numpy", "bucket", "categorical_log_prob_entropy",
     "categorical_sample_numpy", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
     "diag_gaussian_sample_numpy", "init_optimizer_state", "linear_names", "make_optimizer", "mlp_apply", "mlp_init",
     "numpy_layers", "numpy_mlp_forward", "orthogonal", "params_from_numpy", "params_to_numpy", "stack_mlps_numpy",

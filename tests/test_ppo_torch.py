@@ -534,10 +534,10 @@ def test_trains_on_the_cores_views(switch_mode: str) -> None:
 
 # ---------------------------------------------------------------------------------------------- update_many
 
-UPDATE_MANY_CASES = [("master", gym.spaces.Discrete(5), {}),
+UPDATE_MANY_CASES = [("master", gym.spaces.Discrete(5), {"epochs": 4}),
                      ("sub", gym.spaces.Box(-1, 1, (3,), np.float32),
-                      {"ent_coef": 0.01, "adv_norm": "minibatch", "init_log_std": -0.5}),
-                     ("sub", gym.spaces.Discrete(4), {"clip_vloss": False, "max_grad_norm": 0.0})]
+                      {"ent_coef": 0.01, "adv_norm": "minibatch", "init_log_std": -0.5, "epochs": 2}),
+                     ("sub", gym.spaces.Discrete(4), {"clip_vloss": False, "max_grad_norm": 0.0, "epochs": 2})]
 
 
 @pytest.mark.parametrize("role,space,config", UPDATE_MANY_CASES, ids=["master", "sub-box-entropy", "sub-noclip"])

@@ -365,6 +365,20 @@ class PPOJax(Learner):
 
     @classmethod
     def update_many(cls, learners: Sequence["PPOJax"], views: Sequence[View]) -> list[dict[str, float]]:
+        """``update`` of every learner on its view: on an accelerator one vmapped call (``update_vmapped``),
+        on the CPU the loop.
+
+        On the CPU each jitted update is already one call whose time is arithmetic (~13 ms for a master
+        here), so there is no per-call overhead to save, and the vmapped call measured 0.6-0.8x of the
+        loop (benchmarks/update_many.py: batched gathers, padding to the largest view). On a GPU one
+        launch for all learners instead of one each is the point of it.
+        """
+        if jax.default_backend() == "cpu":
+            return [lr.update(v) for lr, v in zip(learners, views)]
+        return cls.update_vmapped(learners, views)
+
+    @classmethod
+    def update_vmapped(cls, learners: Sequence["PPOJax"], views: Sequence[View]) -> list[dict[str, float]]:
         """``update`` of every learner on its view, as one jitted call mapped over the learners (``jax.vmap``).
 
         Each learner keeps its own parameters, Adam state, statistics and minibatch RNG; the views are

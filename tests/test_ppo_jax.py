@@ -308,7 +308,7 @@ def test_update_many_equals_the_loop():
     for a, b in zip(looped, batched):  # the views' sampling moved the loop's acting RNG: move the batch's alike
         b._rng.bit_generator.state = a._rng.bit_generator.state
     want = [lr.update(v) for lr, v in zip(looped, views)]
-    got = PPOJax.update_many(batched, views)
+    got = PPOJax.update_vmapped(batched, views)
     for w, g in zip(want, got):
         assert w.keys() == g.keys()
         for k in w:
@@ -326,6 +326,6 @@ def test_update_many_equals_the_loop():
     v = views[1]
     empty = View(v.obs[:0], v.actions[:0], v.rewards[:0], v.next_obs[:0], v.terminated[:0], v.ends[:0],
                  v.durations[:0], v.env_ids[:0])
-    metrics = PPOJax.update_many(batched, [views[0], empty, views[2]])
+    metrics = PPOJax.update_vmapped(batched, [views[0], empty, views[2]])
     assert metrics[1] == {} and metrics[0] and metrics[2]
     assert_close_params(batched[1].parameters(), before, atol=0)

@@ -73,8 +73,8 @@ def main() -> None:
             views = [make_view(lr, n, i) for i, (lr, n) in enumerate(zip(learners, sizes))]
             loop = cpu(lambda: [lr.update(v) for lr, v in zip(learners, views)], args.repeats)
             # ppo-jax's update_many is the loop on the CPU (measured here): time its vmapped path itself
-            batched = getattr(cls, "update_vmapped", cls.update_many)
-            many = cpu(lambda: batched(learners, views), args.repeats)
+            together = getattr(cls, "update_vmapped", cls.update_many)
+            many = cpu(lambda: together(learners, views), args.repeats)
             print(f"| {name} | {label} | {loop:.3f} | {many:.3f} | {loop / many:.1f}x |", flush=True)
         for k, space in ((2, gym.spaces.Discrete(5)), (4, gym.spaces.Discrete(4))):
             subs = [make(name, "sub", space, 10 + i) for i in range(k)]

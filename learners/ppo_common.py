@@ -12,7 +12,8 @@ from typing import Any, Mapping, Sequence
 import gymnasium as gym
 import numpy as np
 
-from mlsh_backends.common import categorical_sample_numpy, diag_gaussian_sample_numpy, stacked_mlp_forward
+from mlsh_backends.common import (categorical_sample_numpy, diag_gaussian_sample_numpy, numpy_mlp_forward,
+                                  stacked_mlp_forward)
 from mlsh_core.learner import ROLES, LearnerContext, Range
 from mlsh_core.views import View, gae
 
@@ -200,9 +201,17 @@ def loss_error(name: str, context: LearnerContext, cfg: Mapping[str, Any], loss:
 
 # ---------------------------------------------------------------------------------------------- acting together
 
+# One batched forward pads every learner's rows to the largest count. On a few rows per learner the numpy
+# calls saved are most of the cost; on hundreds of rows the arithmetic is, and padding an uneven split
+# (the master's choices) adds more than it saves (measured on Four Rooms' 104 inputs).
+_PER_CALL_ROWS = 16
+_MAX_PADDING = 1.25
+
+
 def act_many(learners: Sequence[Any], obs_list: Sequence[np.ndarray]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
     """``act`` of several PPO learners (ppo-torch or ppo-jax, one architecture) on their own rows, with
-    one batched numpy forward per layer for all distinct learners (``stacked_mlp_forward``).
+    one batched numpy forward per layer for all distinct learners (``stacked_mlp_forward``) where the
+    rows are few or evenly split, else one numpy forward per learner (never a jitted call).
 
     A learner that appears more than once (its rows split by ``training``) runs one forward over all
     its rows. Each learner normalises with its own statistics and samples from its own Generator, call
@@ -217,8 +226,13 @@ def act_many(learners: Sequence[Any], obs_list: Sequence[np.ndarray]) -> list[tu
     for i, lr in enumerate(learners):
         rows[order[id(lr)]].append(i)
     xs = [np.concatenate([normalized[i] for i in idx]) if len(idx) > 1 else normalized[idx[0]] for idx in rows]
-    heads = stacked_mlp_forward([lr._np_policy for lr in unique], xs)
-    values = stacked_mlp_forward([lr._np_value for lr in unique], xs)
+    width, total = max(x.shape[0] for x in xs), sum(x.shape[0] for x in xs)
+    if width <= _PER_CALL_ROWS or len(xs) * width <= _MAX_PADDING * total:
+        heads = stacked_mlp_forward([lr._np_policy for lr in unique], xs)
+        values = stacked_mlp_forward([lr._np_value for lr in unique], xs)
+    else:  # uneven rows: padding would cost more arithmetic than the calls it saves
+        heads = [numpy_mlp_forward(lr._np_policy, x) for lr, x in zip(unique, xs)]
+        values = [numpy_mlp_forward(lr._np_value, x) for lr, x in zip(unique, xs)]
     out: list[Any] = [None] * len(learners)
     for u, idx in enumerate(rows):
         start = 0

@@ -549,3 +549,74 @@ def test_old_torch_optimizer_layout_with_a_one_element_step_still_loads() -> Non
     state["optimizer"]["state"]["0"]["step"] = np.zeros(3)
     with pytest.raises(ValueError, match="step count must be one number"):
         b.load_state(state)
+
+
+# ---------------------------------------------------------------------------------------------- update_many
+
+UPDATE_MANY_CASES = [("master", gym.spaces.Discrete(5), {"epochs": 4}),
+                     ("sub", gym.spaces.Box(-1, 1, (3,), np.float32),
+                      {"ent_coef": 0.01, "adv_norm": "minibatch", "init_log_std": -0.5, "epochs": 2}),
+                     ("sub", gym.spaces.Discrete(4), {"clip_vloss": False, "max_grad_norm": 0.0, "epochs": 2})]
+
+
+@pytest.mark.parametrize("role,space,config", UPDATE_MANY_CASES, ids=["master", "sub-box-entropy", "sub-noclip"])
+def test_update_many_equals_the_loop(role: str, space: gym.Space, config: dict) -> None:
+    """Learners updated together (stacked parameters, views of different sizes padded to one) end where each
+    alone ends: parameters, Adam moments and step, statistics, RNG streams and metrics, to float32 rounding."""
+    looped = [make(role, space, config, seed=s) for s in (1, 2, 3)]
+    batched = [make(role, space, config, seed=s) for s in (1, 2, 3)]
+    views = [random_view(a, n, seed=n) for a, n in zip(looped, (300, 250, 130))]
+    for a, b in zip(looped, batched):  # the views' sampling moved the loop's acting RNG: move the batch's alike
+        b._rng.bit_generator.state = a._rng.bit_generator.state
+    for _ in range(2):  # the second round starts from Adam state the first one left
+        want = [a.update(v) for a, v in zip(looped, views)]
+        got = PPOTorch.update_many(batched, views)
+        for w, g in zip(want, got):
+            assert w.keys() == g.keys()
+            for k in w:
+                np.testing.assert_allclose(g[k], w[k], rtol=1e-4, atol=1e-5, err_msg=k)
+        for a, b in zip(looped, batched):
+            sa, sb = a.state(), b.state()
+            for k, v in sa["parameters"].items():
+                np.testing.assert_allclose(sb["parameters"][k], v, rtol=0, atol=5e-5, err_msg=k)
+            assert sa["optimizer"]["step"] == sb["optimizer"]["step"] > 0
+            for k, v in sa["optimizer"]["exp_avg"].items():
+                np.testing.assert_allclose(sb["optimizer"]["exp_avg"][k], v, rtol=0, atol=1e-5, err_msg=k)
+            np.testing.assert_array_equal(sa["torch_rng"], sb["torch_rng"])
+            assert sa["numpy_rng"] == sb["numpy_rng"]
+            np.testing.assert_array_equal(a.obs_rms.mean, b.obs_rms.mean)
+        for a, b in zip(looped, batched):  # the next round from the same parameters (rounding does not compound)
+            b.load_state(a.state())
+    empty = views[1]
+    empty = make_view(empty.obs[:0], empty.actions[:0], empty.rewards[:0])
+    before = batched[1].parameters()
+    metrics = PPOTorch.update_many(batched, [views[0], empty, views[2]])
+    assert metrics[1] == {} and metrics[0] and metrics[2]
+    assert_same_arrays(batched[1].parameters(), before)
+
+
+def test_act_many_gives_the_loops_actions_and_rng_streams() -> None:
+    """One batched forward for all sub-policies: the same actions as each learner's own act (its statistics,
+    its RNG), call by call, also for a learner whose rows come in two calls; values to float32 rounding."""
+    for space in (gym.spaces.Discrete(4, start=2), gym.spaces.Box(-1, 1, (3,), np.float32)):
+        looped = [make("sub", space, seed=s) for s in (4, 5, 6)]
+        batched = [make("sub", space, seed=s) for s in (4, 5, 6)]
+        for a, b in zip(looped, batched):  # distinct normalisers: each learner must use its own
+            view = random_view(a, 50, seed=a.seed)
+            b._rng.bit_generator.state = a._rng.bit_generator.state
+            a.update(view)
+            b.load_state(a.state())
+        rng = np.random.default_rng(0)
+        for step in range(5):
+            who = [0, 0, 2, 1] if step % 2 else [1, 2]  # learner 0 twice (its rows split by the training flag)
+            obs = [rng.normal(1.0, 2.0, (int(rng.integers(1, 40)), 6)).astype(np.float32) for _ in who]
+            ids = [np.arange(len(o)) for o in obs]
+            flags = [bool(i % 2) for i in range(len(who))]
+            want = [looped[k].act(o, e, f) for k, o, e, f in zip(who, obs, ids, flags)]
+            got = PPOTorch.act_many([batched[k] for k in who], obs, ids, flags)
+            for (wa, wx), (ga, gx) in zip(want, got):
+                assert ga.dtype == wa.dtype and ga.shape == wa.shape
+                np.testing.assert_allclose(ga, wa, rtol=0, atol=1e-5)
+                np.testing.assert_allclose(gx["value"], wx["value"], rtol=1e-5, atol=1e-5)
+        for a, b in zip(looped, batched):
+            assert a._rng.bit_generator.state == b._rng.bit_generator.state

@@ -71,6 +71,10 @@ class RandomChoice(_NonLearningMaster):
     def act(self, obs, env_ids, training):
         return self._rng.integers(int(self.action_space.n), size=obs.shape[0]).astype(np.int64), {}
 
+    def use_acting_rng(self, rng: Any) -> Any:
+        own, self._rng = self._rng, rng
+        return own
+
     def state(self):
         return {"rng": self._rng.bit_generator.state}
 

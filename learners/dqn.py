@@ -173,9 +173,10 @@ class DQN(Learner):
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs_dim)
         q = numpy_mlp_forward(self._np_q, x)
         actions = q.argmax(axis=1).astype(np.int64)
+        # one uniform and one random action per row, used or not: a row's draws never depend on the others'
         explore = self._act_rng.random(x.shape[0]) < self.epsilon(training)
-        if explore.any():
-            actions[explore] = self._act_rng.integers(self._num_actions, size=int(explore.sum()))
+        random_actions = self._act_rng.integers(self._num_actions, size=x.shape[0])
+        actions = np.where(explore, random_actions, actions)
         return actions + self._action_start, {"value": q.max(axis=1).astype(np.float32)}
 
     # ------------------------------------------------------------------------------------------ update
@@ -262,6 +263,18 @@ class DQN(Learner):
         numpy_to_module(self.q, params, "q.")
         self.q_target.load_state_dict(self.q.state_dict())
         self._np_q = mlp_numpy_layers(self.q)
+
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the online network and the update count of the exploration schedule."""
+        return {"q": self.parameters(), "updates": self._updates}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        self.load_parameters(state["q"])
+        self._updates = int(state["updates"])
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        own, self._act_rng = self._act_rng, rng
+        return own
 
     def state(self) -> dict[str, Any]:
         """Networks, optimizer, the filled part of the buffer, counters and both RNGs."""

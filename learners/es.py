@@ -297,6 +297,24 @@ class ES(Learner):
                 target[...] = value
         self.mean = mean
 
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the mean and the seed of the generation's noise (the noise is redrawn from it)."""
+        return {"mean": self.mean.copy(), "generation_seed": self._gen_seed, "num_pairs": self.num_pairs}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        if int(state["num_pairs"]) != self.num_pairs or np.asarray(state["mean"]).shape != (self.num_params,):
+            raise ValueError(f"es acting state is for {state['num_pairs']} pairs and {np.asarray(state['mean']).shape}"
+                             f" parameters; this learner has {self.num_pairs} and ({self.num_params},)")
+        self.mean = np.array(state["mean"], np.float32)
+        if int(state["generation_seed"]) != self._gen_seed:
+            self._gen_seed = int(state["generation_seed"])
+            self._noise = np.random.default_rng(self._gen_seed).standard_normal(
+                (self.num_pairs, self.num_params), dtype=np.float32)
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        own, self._act_rng = self._act_rng, rng
+        return own
+
     def state(self) -> dict[str, Any]:
         """Mean, Adam moments and count, the RNG, and the seed of the current generation's noise."""
         return {"mean": self.mean.copy(), "adam_m": self._m.copy(), "adam_v": self._v.copy(), "adam_t": self._t,

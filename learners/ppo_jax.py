@@ -349,6 +349,19 @@ class PPOJax(Learner):
         """Set the weights (optimizer moments and statistics stay, as the original's master reset did)."""
         self._set_params(params_from_numpy(self._params, params))
 
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the parameters and the observation statistics (no Adam moments)."""
+        return {"parameters": self.parameters(), "obs_rms": self.obs_rms.state()}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        self.load_parameters(state["parameters"])
+        self.obs_rms.load_state(state["obs_rms"])
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        """Acting draws one uniform (Discrete) or one normal per action dimension (Box) per row."""
+        own, self._rng = self._rng, rng
+        return own
+
     def state(self) -> dict[str, Any]:
         """Parameters, Adam state (``ppo_common.adam_state``), observation statistics and both RNG states:
         an exact resume point."""

@@ -271,6 +271,19 @@ class PPOTorch(Learner):
                 self.log_std.copy_(torch.from_numpy(log_std.copy()))
         self._refresh_numpy_mirror()
 
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the parameters and the observation statistics (no Adam moments)."""
+        return {"parameters": self.parameters(), "obs_rms": self.obs_rms.state()}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        self.load_parameters(state["parameters"])
+        self.obs_rms.load_state(state["obs_rms"])
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        """Acting draws one uniform (Discrete) or one normal per action dimension (Box) per row."""
+        own, self._rng = self._rng, rng
+        return own
+
     def state(self) -> dict[str, Any]:
         """Parameters, Adam state (``ppo_common.adam_state``), observation statistics and both RNG states:
         an exact resume point."""

@@ -5,6 +5,10 @@ for all its groups in lockstep, or alone by ``run_iteration``), then ``finish_it
 from the master view and hand back the sub-policy views (used by the shared φ only in the joint
 phase). Everything a group needs between iterations is in ``state()``, so it can be checkpointed,
 resumed, or shipped to a worker.
+
+A group also owns one acting stream per sub-policy (``sub_rngs``): the shared sub-policies draw
+this group's actions from it (see ``mlsh_core.rollout``), so its iteration is the same whichever
+groups it is batched with, in this process or in another.
 """
 from __future__ import annotations
 
@@ -51,6 +55,8 @@ class Group:
         self.sub_env_return = sub_env_return  # the sub-policies' learner reads extras["env_return"]
         self.next_task = next_task  # the run's shared sampler; None: draw from this group's RNG
         self.rng = np.random.default_rng(seed)
+        self.stream_seed = seed  # the acting streams: children of SeedSequence(seed), apart from self.rng
+        self.sub_rngs: list[np.random.Generator] = []  # filled for the K sub-policies at the first rollout
         self.env = (make_vec or tasks.make_vec)(envs)  # make_vec: e.g. the env in a worker process
         self.env_ids = np.arange(envs, dtype=np.int64) + index * envs
         self.task_count = 0
@@ -81,7 +87,8 @@ class Group:
         joint = self.phase == schedule.JOINT
         return RolloutJob(self.env, self.master, self.task, self.rng, self.env_ids, self.random_choice_prob,
                           train_master=True, train_subs=joint,
-                          bootstrap_sub_values=joint and self.switch_mode == "across")
+                          bootstrap_sub_values=joint and self.switch_mode == "across", sub_rngs=self.sub_rngs,
+                          stream_seed=self.stream_seed)
 
     def finish_iteration(self, rollout: Rollout) -> GroupResult:
         """Update θ from the master view, cut the sub-policy views (joint phase), move the schedule on."""
@@ -102,6 +109,13 @@ class Group:
             self.start_task()
         return result
 
+    def tasks_needed(self) -> tuple[bool, bool]:
+        """Whether this group's next iteration draws a task from ``next_task`` at its start (no master yet)
+        and at its end (its task is done): what a driver that holds the run's sampler deals it beforehand."""
+        fields = {"master": self.master, "iteration_in_task": self.iteration_in_task,
+                  "task_warmup": self.task_warmup, "task_count": self.task_count}
+        return tasks_needed(fields, self.warmup, self.joint, self.new_tasks)
+
     def run_iteration(self, subs: Sequence[Learner]) -> GroupResult:
         """One iteration of this group alone (the trainer runs its groups in lockstep instead)."""
         job = self.begin_iteration()
@@ -111,12 +125,19 @@ class Group:
     def state(self) -> dict[str, Any]:
         return {"rng": self.rng.bit_generator.state, "task": self.task, "task_count": self.task_count,
                 "iteration_in_task": self.iteration_in_task, "task_warmup": self.task_warmup,
+                "sub_rngs": [g.bit_generator.state for g in self.sub_rngs],
                 "master": None if self.master is None else self.master.state()}
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
         self.task, self.task_count = state["task"], state["task_count"]
         self.iteration_in_task, self.task_warmup = state["iteration_in_task"], state["task_warmup"]
+        # a checkpoint from before per-group acting streams has none: they start from this group's seed
+        self.sub_rngs[:] = []
+        for s in state.get("sub_rngs", []):
+            gen = np.random.default_rng(0)
+            gen.bit_generator.state = s
+            self.sub_rngs.append(gen)
         if state["master"] is None:
             self.master = None
         else:
@@ -125,3 +146,13 @@ class Group:
 
     def close(self) -> None:
         self.env.close()
+
+
+def tasks_needed(state: dict[str, Any], warmup: int, joint: int, new_tasks: bool = True) -> tuple[bool, bool]:
+    """``Group.tasks_needed`` from a group's ``state()`` alone (begin, end): the local loop draws tasks for
+    its groups in this order, all begins first, then all ends, in group order."""
+    at_begin = state["master"] is None
+    it, task_warmup = state["iteration_in_task"], state["task_warmup"]
+    if at_begin:
+        it, task_warmup = 0, warmup if state["task_count"] > 0 else task_warmup
+    return at_begin, bool(new_tasks and schedule.task_finished(it + 1, task_warmup, joint))

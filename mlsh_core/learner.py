@@ -179,6 +179,29 @@ class Learner(abc.ABC):
     def load_state(self, state: Mapping[str, Any]) -> None:
         """Restore what ``state()`` returned."""
 
+    # -- optional: what running the groups elsewhere needs (defaults that are always correct) -------
+
+    def acting_state(self) -> dict[str, Any]:
+        """All that ``act`` reads (weights, observation statistics, exploration schedule, population),
+        and nothing only ``update`` needs: what a copy of this learner in another process loads with
+        ``load_acting_state`` to act exactly as this one. The default is the whole ``state()``; a learner
+        with a large state (optimizer moments, a replay buffer) returns less."""
+        return self.state()
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        """Take what ``acting_state()`` returned; afterwards ``act`` gives what the source's would."""
+        self.load_state(state)
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        """Make ``act`` draw all its randomness from ``rng`` and return the generator it drew from, or
+        None where this learner does not support it (the default).
+
+        The rollout hands a sub-policy each group's own stream this way (``mlsh_core.rollout.RowStreams``,
+        a numpy ``Generator`` stand-in), so a group's actions do not depend on the other groups in the
+        batch. What ``act`` draws must be row-aligned: ``random``, ``standard_normal`` or ``integers``
+        with a size that starts with the number of rows."""
+        return None
+
 
 def _check_option_type(learner: str, key: str, value: Any, default: Any) -> None:
     """A value of the wrong kind for its default (a string for a number, a number for a flag) is refused here,

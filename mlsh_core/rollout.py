@@ -5,11 +5,19 @@ episode); the active sub-policy acts every step. Each env keeps its own macro cl
 that ends inside a macro step closes that macro step there. Every rollout starts from a fresh reset
 of all envs (seeded from the group's RNG), which makes a group's iteration a pure function of its
 seeds and parameters (exact resume, and a unit another process can run).
+
+Acting streams: a sub-policy shared by several groups acts once per step over all their rows, but
+each group's rows draw their randomness from that group's own stream for that sub-policy
+(``RolloutJob.sub_rngs``, part of the group's state), through ``RowStreams`` handed to the learner
+with ``Learner.use_acting_rng``. So a group's rollout does not depend on which other groups share
+the batch: the same run gives the same numbers with its groups in one process or spread over
+machines, while the batching that keeps the rollout fast stays. A learner that does not implement
+``use_acting_rng`` keeps drawing from its own generator (the same run then needs the same layout).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -68,6 +76,61 @@ class RolloutJob:
     train_master: bool = True
     train_subs: bool = False
     bootstrap_sub_values: bool = False
+    # this group's acting stream for each sub-policy (filled in order on first use, from stream_seed);
+    # None: its rows draw from the sub-policies' own generators
+    sub_rngs: list[np.random.Generator] | None = None
+    stream_seed: int = 0
+
+
+def acting_streams(seed: int, num_subs: int, have: Sequence[np.random.Generator] = ()) -> list[np.random.Generator]:
+    """A group's acting stream for each of ``num_subs`` sub-policies: child k of ``SeedSequence(seed)``
+    (the ones in ``have`` are kept, so a group's streams survive a change of K only where they exist)."""
+    out = list(have[:num_subs])
+    out += [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(k,))) for k in range(len(out), num_subs)]
+    return out
+
+
+class RowStreams:
+    """Stands in for a sub-policy's numpy Generator during one batched ``act``: a draw whose first axis is
+    the batch's rows takes each group's rows, in order, from that group's own stream.
+
+    ``segments`` is ``[(generator, rows), ...]`` in row order, set by the rollout before each call. Only
+    row-aligned draws are possible (``random``, ``standard_normal`` and ``integers`` whose size starts with
+    the number of rows): a learner that draws a number of values that depends on the batch's contents
+    (e.g. only for the rows that explore) would make a group's draws depend on the others.
+    """
+
+    __slots__ = ("segments", "rows", "who")
+
+    def __init__(self, who: str) -> None:
+        self.segments: list[tuple[np.random.Generator, int]] = []
+        self.rows = 0
+        self.who = who
+
+    def set(self, segments: list[tuple[np.random.Generator, int]]) -> None:
+        self.segments = segments
+        self.rows = sum(n for _, n in segments)
+
+    def _draw(self, method: str, size: int | tuple[int, ...] | None, **kwargs) -> np.ndarray:
+        shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size or ())
+        if not shape or shape[0] != self.rows:
+            raise ValueError(f"{self.who} drew {method}(size={size}) in act on a batch of {self.rows} rows; with "
+                             "per-group acting streams every draw must be row-aligned (size starting with the "
+                             "number of rows)")
+        if len(self.segments) == 1:
+            return getattr(self.segments[0][0], method)(size=shape, **kwargs)
+        rest = shape[1:]
+        return np.concatenate([getattr(gen, method)(size=(n,) + rest, **kwargs) for gen, n in self.segments])
+
+    def random(self, size: int | tuple[int, ...] | None = None, dtype: Any = np.float64) -> np.ndarray:
+        return self._draw("random", size, dtype=dtype)
+
+    def standard_normal(self, size: int | tuple[int, ...] | None = None, dtype: Any = np.float64) -> np.ndarray:
+        return self._draw("standard_normal", size, dtype=dtype)
+
+    def integers(self, low: int, high: int | None = None, size: int | tuple[int, ...] | None = None,
+                 dtype: Any = np.int64, endpoint: bool = False) -> np.ndarray:
+        return self._draw("integers", size, low=low, high=high, dtype=dtype, endpoint=endpoint)
 
 
 def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[Learner], *, task,
@@ -100,24 +163,64 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
     _check_autoreset(jobs)
     b = _Batch(jobs, steps, len(subs))
     N = macro_duration
-    calls: list[tuple[int, bool, np.ndarray]] = []  # (k, training, rows): changes only when a master acts
-    for t in range(steps):
-        need = b.macro_pos == 0
-        if need.any():
-            _master_choices(b, need, t)
-            calls = [(k, flag, rows) for k in range(b.K) for flag in (False, True)
-                     if (rows := np.flatnonzero((b.choice == k) & (b.train_rows == flag))).size]
-        for k, flag, rows in calls:
-            a, extras = subs[k].act(b.obs[rows], b.env_ids[rows], flag)
-            b.actions[rows] = np.asarray(a).reshape(b.act_rows_shape)
-            _assign(b.sub_extras, extras, t, rows, (b.T, b.E))
-        b.obs_buf[t], b.act_buf[t], b.choice_buf[t], b.start_buf[t] = b.obs, b.actions, b.choice, need
-        _step_envs(b, t)
-        b.macro_pos[b.macro_pos >= N] = 0
-        if b.boot is not None:
-            cut = (b.truncated & ~b.terminated if t < steps - 1 else ~b.terminated) & b.boot_rows
-            _bootstrap(b.boot, subs, b.choice, b.next_obs_buf[t], b.env_ids, cut, t)
+    streams = _Streams(jobs, subs, b)
+    calls: list[tuple[int, bool, np.ndarray, list]] = []  # (k, training, rows, segments): change when a master acts
+    try:
+        for t in range(steps):
+            need = b.macro_pos == 0
+            if need.any():
+                _master_choices(b, need, t)
+                calls = [(k, flag, rows, streams.segments(k, rows)) for k in range(b.K) for flag in (False, True)
+                         if (rows := np.flatnonzero((b.choice == k) & (b.train_rows == flag))).size]
+            for k, flag, rows, segments in calls:
+                if segments is not None:
+                    streams.rows[k].set(segments)
+                a, extras = subs[k].act(b.obs[rows], b.env_ids[rows], flag)
+                b.actions[rows] = np.asarray(a).reshape(b.act_rows_shape)
+                _assign(b.sub_extras, extras, t, rows, (b.T, b.E))
+            b.obs_buf[t], b.act_buf[t], b.choice_buf[t], b.start_buf[t] = b.obs, b.actions, b.choice, need
+            _step_envs(b, t)
+            b.macro_pos[b.macro_pos >= N] = 0
+            if b.boot is not None:
+                cut = (b.truncated & ~b.terminated if t < steps - 1 else ~b.terminated) & b.boot_rows
+                _bootstrap(b.boot, subs, b.choice, b.next_obs_buf[t], b.env_ids, cut, t, streams)
+    finally:
+        streams.restore()
     return [_group_rollout(b, job, sl) for job, sl in zip(jobs, b.slices)]
+
+
+class _Streams:
+    """The groups' acting streams, handed to each sub-policy that supports them for this collection."""
+
+    def __init__(self, jobs: Sequence[RolloutJob], subs: Sequence[Learner], b: "_Batch") -> None:
+        K = len(subs)
+        for job in jobs:
+            if job.sub_rngs is not None and len(job.sub_rngs) < K:
+                job.sub_rngs[:] = acting_streams(job.stream_seed, K, job.sub_rngs)
+        self.rows: list[RowStreams | None] = []
+        self.own: list[Any] = []  # each sub-policy's own generator, put back at the end
+        for k, sub in enumerate(subs):
+            rs = RowStreams(f"sub-policy learner {type(sub).__name__}")
+            own = sub.use_acting_rng(rs)
+            self.rows.append(rs if own is not None else None)
+            self.own.append(own)
+        self.subs = subs
+        self.row_group = np.concatenate([np.full(sl.stop - sl.start, g) for g, sl in enumerate(b.slices)])
+        self.gens = [[own if job.sub_rngs is None else job.sub_rngs[k] for job in jobs]
+                     for k, own in enumerate(self.own)]
+
+    def segments(self, k: int, rows: np.ndarray) -> list[tuple[np.random.Generator, int]] | None:
+        """(stream, count) of the groups' runs in ``rows`` (ascending: each group's rows are contiguous)."""
+        if self.rows[k] is None:
+            return None
+        groups, counts = np.unique(self.row_group[rows], return_counts=True)
+        gens = self.gens[k]
+        return [(gens[g], int(n)) for g, n in zip(groups.tolist(), counts.tolist())]
+
+    def restore(self) -> None:
+        for sub, own in zip(self.subs, self.own):
+            if own is not None:
+                sub.use_acting_rng(own)
 
 
 def _check_autoreset(jobs: Sequence[RolloutJob]) -> None:
@@ -230,10 +333,13 @@ def _group_rollout(b: _Batch, job: RolloutJob, sl: slice) -> Rollout:
 
 
 def _bootstrap(boot: np.ndarray, subs: Sequence[Learner], choice: np.ndarray, successor: np.ndarray,
-               env_ids: np.ndarray, cut: np.ndarray, t: int) -> None:
+               env_ids: np.ndarray, cut: np.ndarray, t: int, streams: _Streams) -> None:
     for k, sub in enumerate(subs):
         mask = cut & (choice == k)
         if mask.any():
+            segments = streams.segments(k, np.flatnonzero(mask))
+            if segments is not None:
+                streams.rows[k].set(segments)
             _, extras = sub.act(successor[mask], env_ids[mask], False)
             if "value" not in extras:
                 raise ValueError(f"advantages across switches need the sub-policy learner "

@@ -33,7 +33,9 @@ class Run:
     def __init__(self, config: RunConfig | None = None, *, out: str | Path | None = None, **settings: Any) -> None:
         if config is not None and settings:
             raise TypeError("give a RunConfig or keyword settings, not both")
-        self.trainer = MetaTrainer(config if config is not None else RunConfig(**settings), out)
+        from mlsh_core.engines import make_trainer
+
+        self.trainer = make_trainer(config if config is not None else RunConfig(**settings), out)
 
     @classmethod
     def load(cls, run_dir: str | Path, **overrides: Any) -> "Run":

@@ -26,7 +26,7 @@ from typing import Any, Iterator, Sequence
 from mlsh_core import __version__
 from mlsh_core.evaluation import EVAL_TASKS
 from mlsh_core.tasks import PRESETS, SAMPLING_MODES
-from mlsh_core.trainer import RunConfig
+from mlsh_core.trainer import ENGINES, RunConfig
 from mlsh_core.views import SWITCH_MODES
 
 EXIT_TRAINING = 1
@@ -37,7 +37,8 @@ RUN_DEFAULTS = RunConfig()
 # RunConfig fields set by a flag of their own; the learner and task options come through --*-opt KEY=VALUE
 OPTION_FIELDS = {"master_opt": "master_opts", "sub_opt": "sub_opts", "task_opt": "task_opts"}
 # what --resume may change: how long the run goes on, how often it checkpoints, and the evaluation after it
-RESUMABLE = ("total_steps", "checkpoint_every", "eval_tasks", "eval_iterations", "env_workers")
+RESUMABLE = ("total_steps", "checkpoint_every", "eval_tasks", "eval_iterations", "env_workers", "engine", "workers",
+             "ray_address", "max_restarts", "worker_timeout")
 MAX_SEED = 2**63 - 1
 MAX_FPS = 1000.0
 MAX_EPISODES = 10_000
@@ -165,6 +166,22 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy option, repeatable")
     run.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                      help="option of the task's envs, repeatable (e.g. observe_xy=true on the Ant tasks)")
+    eng = p.add_argument_group("where the groups run (the same results on either engine)")
+    eng.add_argument("--engine", choices=ENGINES,
+                     help="local: this process; ray: Ray actors on this machine or a cluster (the 'ray' extra; "
+                          f"default {RUN_DEFAULTS.engine})")
+    eng.add_argument("--ray-address", type=nonempty, metavar="ADDR",
+                     help="Ray cluster to join: auto (the one 'ray start' runs here) or ray://HOST:10001; "
+                          "default: start a local Ray instance sized to this machine")
+    eng.add_argument("--workers", type=POSITIVE, metavar="W",
+                     help="Ray workers (one CPU each) hosting the groups, several groups per worker where G > W "
+                          "(default: one per CPU of the cluster, at most G)")
+    eng.add_argument("--max-restarts", type=integer(0), metavar="N",
+                     help="lost Ray workers replaced in all before the run stops with status 1 "
+                          f"(default {RUN_DEFAULTS.max_restarts})")
+    eng.add_argument("--worker-timeout", type=number(0.0, math.inf, open_low=True), metavar="S",
+                     help="seconds a Ray worker's iteration may take before it counts as lost "
+                          f"(default {RUN_DEFAULTS.worker_timeout:g})")
     io = p.add_argument_group("files and evaluation")
     io.add_argument("--config", metavar="FILE.toml",
                     help="settings from a TOML file: any of these flags by name (e.g. warmup = 2, out = \"runs/a\"), "
@@ -383,6 +400,7 @@ def _check_resume_flags(args: argparse.Namespace, run: str) -> dict[str, Any]:
 def build_trainer(args: argparse.Namespace):
     """The trainer and its run folder, from a checkpoint (--resume) or the flags, with every input checked
     and nothing written; raises UsageError."""
+    from mlsh_core.engines import make_trainer
     from mlsh_core.rundir import check_new_run_folder
     from mlsh_core.trainer import MetaTrainer
 
@@ -397,7 +415,7 @@ def build_trainer(args: argparse.Namespace):
         cfg = run_config(args)
         out = Path(getattr(args, "out", None) or f"runs/{cfg.task}-seed{cfg.seed}")
         check_new_run_folder(out, getattr(args, "overwrite", False))
-        trainer = MetaTrainer(cfg, out)
+        trainer = make_trainer(cfg, out)
     trainer.command = shlex.join(["mlsh", *args.argv])
     return trainer, out
 
@@ -410,15 +428,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     eval_argv = _eval_after_training(args)
     trainer, out = build_trainer(args)
     c = trainer.cfg
-    per_group = trainer.groups[0].steps * c.envs_per_group
+    per_group = trainer.vector_steps * c.envs_per_group
     if per_group != c.rollout_steps:
         print(f"note: D={c.rollout_steps} runs as {per_group} env steps per group and iteration (a whole "
-              f"{trainer.groups[0].steps} steps of each of the E={c.envs_per_group} envs)", file=sys.stderr)
+              f"{trainer.vector_steps} steps of each of the E={c.envs_per_group} envs)", file=sys.stderr)
     print(f"mlsh: {c.task} master={c.master} sub={c.sub} K={c.num_subs} N={c.macro_duration} W={c.warmup} "
           f"U={c.joint} D={c.rollout_steps} G={c.groups} E={c.envs_per_group} steps={c.total_steps} preset={c.preset}"
           + "".join(f" {role}-opts={json.dumps(o)}"
                     for role, o in (("master", c.master_opts), ("sub", c.sub_opts)) if o)
           + f" -> {out}", file=sys.stderr)
+    print(f"mlsh: {trainer.describe_engine()}", file=sys.stderr)
     try:
         trainer.train(overwrite=getattr(args, "overwrite", False))
     except RunFolderError as exc:  # another process holds the folder, or a run appeared in it meanwhile
@@ -474,7 +493,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     out = Path(args.out or args.run)
     with usage_errors():
         check_output_folder(out, "--out" if args.out else "--run")
-        trainer = MetaTrainer.from_checkpoint(args.run)
+        trainer = MetaTrainer.from_checkpoint(args.run, engine="local")  # only φ is needed
     transfer = args.task is not None and args.task != trainer.cfg.task
     try:
         with usage_errors():
@@ -557,7 +576,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     out, picture = _render_target(args)
     with usage_errors():
-        trainer = MetaTrainer.from_checkpoint(args.run)
+        trainer = MetaTrainer.from_checkpoint(args.run, engine="local")
     try:
         tasks, task, group = _render_scene(args, trainer, picture)
         if picture:

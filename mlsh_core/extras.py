@@ -6,7 +6,7 @@ import importlib
 from types import ModuleType
 
 EXTRA_OF = {"torch": "torch", "jax": "jax", "jaxlib": "jax", "optax": "jax", "mujoco": "mujoco",
-            "matplotlib": "plots", "imageio": "video", "imageio_ffmpeg": "video", "tqdm": "progress"}
+            "matplotlib": "plots", "imageio": "video", "imageio_ffmpeg": "video", "tqdm": "progress", "ray": "ray"}
 
 
 class MissingExtraError(ImportError):

@@ -62,6 +62,12 @@ class RunConfig:
     lam: float = 0.98
     checkpoint_every: int = 10
     env_workers: int = 0  # processes stepping the groups' envs in parallel; 0: in the trainer's process
+    # where the groups run (mlsh_core.engines); none of these changes a run's numbers
+    engine: str = "local"  # "local": this process; "ray": Ray actors, on this machine or a cluster
+    workers: int | None = None  # Ray actors hosting the groups; None: one per CPU of the cluster, at most G
+    ray_address: str | None = None  # None: start a local Ray instance; "auto" or "ray://HOST:PORT": join one
+    max_restarts: int = 3  # lost Ray workers restarted in all before the run stops (status 1)
+    worker_timeout: float = 600.0  # seconds a Ray worker's iteration may take before it counts as lost
     master_opts: dict[str, Any] = field(default_factory=dict)
     sub_opts: dict[str, Any] = field(default_factory=dict)
     task_opts: dict[str, Any] = field(default_factory=dict)
@@ -83,6 +89,7 @@ class RunConfig:
         if isinstance(cfg.env_workers, bool) or not isinstance(cfg.env_workers, int) or cfg.env_workers < 0:
             raise ValueError(f"env_workers must be an integer >= 0 (0: step the envs in this process), "
                              f"got {cfg.env_workers!r}")
+        _check_engine(cfg)
         if not isinstance(cfg.seed, int) or isinstance(cfg.seed, bool) or not 0 <= cfg.seed <= MAX_SEED:
             raise ValueError(f"seed must be an integer in 0..{MAX_SEED}, got {cfg.seed!r}")
         # W=0 is the paper's no-warmup ablation: every iteration is joint, φ trains under a fresh master
@@ -98,6 +105,24 @@ class RunConfig:
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+ENGINES = ("local", "ray")
+
+
+def _check_engine(cfg: RunConfig) -> None:
+    if cfg.engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {cfg.engine!r}")
+    if cfg.workers is not None and (isinstance(cfg.workers, bool) or not isinstance(cfg.workers, int)
+                                    or cfg.workers < 1):
+        raise ValueError(f"workers must be a positive integer (or None: one per CPU), got {cfg.workers!r}")
+    if isinstance(cfg.max_restarts, bool) or not isinstance(cfg.max_restarts, int) or cfg.max_restarts < 0:
+        raise ValueError(f"max_restarts must be an integer >= 0, got {cfg.max_restarts!r}")
+    if (isinstance(cfg.worker_timeout, bool) or not isinstance(cfg.worker_timeout, (int, float))
+            or not math.isfinite(cfg.worker_timeout) or cfg.worker_timeout <= 0):
+        raise ValueError(f"worker_timeout must be a positive number of seconds, got {cfg.worker_timeout!r}")
+    if cfg.ray_address is not None and (not isinstance(cfg.ray_address, str) or not cfg.ray_address.strip()):
+        raise ValueError(f"ray_address must be 'auto', 'ray://HOST:PORT' or HOST:PORT, got {cfg.ray_address!r}")
 
 
 class TrainingError(RuntimeError):
@@ -215,18 +240,34 @@ class MetaTrainer:
         self.task_sampler = TaskSampler(self.tasks, np.random.default_rng(task_seed), cfg.task_sampling)
         self.subs = [self.make_sub(k, int(s.generate_state(1)[0] % 2**31))
                      for k, s in enumerate(sub_seeds.spawn(cfg.num_subs))]
-        offsets = schedule.stagger_offsets(cfg.groups, cfg.warmup, cfg.joint, cfg.stagger)
-        self.env_workers = EnvWorkers(min(cfg.env_workers, cfg.groups)) if cfg.env_workers else None
-        self.groups = [
-            Group(g, self.tasks, self.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
-                  macro_duration=cfg.macro_duration, warmup=cfg.warmup, joint=cfg.joint,
-                  first_warmup=cfg.warmup + offsets[g], random_choice_prob=cfg.random_choice_prob,
-                  switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam,
-                  seed=int(s.generate_state(1)[0] % 2**31), next_task=self.task_sampler,
-                  sub_env_return="env_return" in self.sub_cls.spec.view_extras,
-                  make_vec=None if self.env_workers is None else functools.partial(self._remote_vec, g))
-            for g, s in enumerate(group_seeds.spawn(cfg.groups))]
+        self._offsets = schedule.stagger_offsets(cfg.groups, cfg.warmup, cfg.joint, cfg.stagger)
+        self._group_seeds = [int(s.generate_state(1)[0] % 2**31) for s in group_seeds.spawn(cfg.groups)]
+        self.vector_steps = -(-cfg.rollout_steps // cfg.envs_per_group)  # steps of each env per iteration
+        self.env_workers = None
+        self.groups = self._build_groups()
         self.command: str | None = None  # the command line config.json records (default: the process's)
+
+    def _build_groups(self) -> list[Group]:
+        """This process's groups: all of them (an engine that runs them elsewhere builds none here)."""
+        cfg = self.cfg
+        self.env_workers = EnvWorkers(min(cfg.env_workers, cfg.groups)) if cfg.env_workers else None
+        return [self.make_group(g, self.task_sampler) for g in range(cfg.groups)]
+
+    def make_group(self, g: int, next_task: Callable[[], Any]) -> Group:
+        """Group ``g`` of this run as it starts (its seed, its stagger offset), drawing tasks from ``next_task``."""
+        cfg = self.cfg
+        return Group(g, self.tasks, self.make_master, envs=cfg.envs_per_group, steps_per_iteration=cfg.rollout_steps,
+                     macro_duration=cfg.macro_duration, warmup=cfg.warmup, joint=cfg.joint,
+                     first_warmup=cfg.warmup + self._offsets[g], random_choice_prob=cfg.random_choice_prob,
+                     switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam, seed=self._group_seeds[g],
+                     next_task=next_task, sub_env_return="env_return" in self.sub_cls.spec.view_extras,
+                     make_vec=None if self.env_workers is None else functools.partial(self._remote_vec, g))
+
+    def describe_engine(self) -> str:
+        """Where the groups run, for the line a run prints at its start."""
+        if self.env_workers is not None:
+            return f"engine local: this process, its envs stepped in {self.cfg.env_workers} env worker processes"
+        return "engine local: this process"
 
     @staticmethod
     def _probe_bytes(learner: Learner) -> int:
@@ -269,6 +310,11 @@ class MetaTrainer:
         jobs = [g.begin_iteration() for g in self.groups]
         rollouts = collect_rollouts(jobs, self.subs, steps=self.groups[0].steps, macro_duration=self.cfg.macro_duration)
         results = [g.finish_iteration(r) for g, r in zip(self.groups, rollouts)]
+        return results, self._update_subs(results)
+
+    def _update_subs(self, results: list[GroupResult]) -> list[dict[str, float]]:
+        """The one φ update of an iteration from the joint groups' views (in group order), the finite checks,
+        and the counters: the part of an iteration that stays in this process whatever the engine."""
         sub_metrics: list[dict[str, float]] = [{} for _ in self.subs]
         joint = [r for r in results if r.phase == schedule.JOINT]
         for k, sub in enumerate(self.subs):
@@ -281,7 +327,7 @@ class MetaTrainer:
             _check_finite(m, f"sub-policy {k}", self.sub_cls.spec.diagnostics)
         self.iteration += 1
         self.env_steps += sum(r.env_steps for r in results)
-        return results, sub_metrics
+        return sub_metrics
 
     def rows(self, results: list[GroupResult], sub_metrics: list[dict[str, float]]) -> list[dict[str, Any]]:
         subs = {f"sub{k}/{name}": v for k, m in enumerate(sub_metrics) for name, v in m.items()}
@@ -338,8 +384,13 @@ class MetaTrainer:
             cfg = RunConfig(**{**config, **overrides})
         except TypeError as exc:
             raise bad(f"has an incompatible config ({exc})") from exc
+        target = cls
+        if cls is MetaTrainer and cfg.engine != "local":  # the run's engine (a resume may change it)
+            from mlsh_core.engines import trainer_class
+
+            target = trainer_class(cfg.engine)
         try:
-            trainer = cls(cfg, run_dir)
+            trainer = target(cfg, run_dir)
         except ValueError as exc:
             raise bad(f"has settings this version refuses ({exc})") from exc
         c = trainer.cfg

@@ -13,7 +13,7 @@ import numpy as np
 
 __all__ = ["NumpyLayers", "RunningMeanStd", "policy_head_gain", "categorical_sample_numpy", "derive_seeds",
            "diag_gaussian_sample_numpy",
-           "numpy_mlp_forward", "stack_mlps_numpy"]
+           "numpy_mlp_forward", "pad_rows", "stack_mlps_numpy"]
 
 NumpyLayers = list[tuple[np.ndarray, np.ndarray]]  # (W of shape (in, out), b of shape (out,)) per Linear
 
@@ -35,13 +35,35 @@ def derive_seeds(seed: int, n: int) -> list[int]:
     return [int(s >> np.uint64(1)) for s in states]
 
 
+ROW_BLOCK = 16  # acting pads a batch to a multiple of this many rows (see pad_rows)
+
+
+def pad_rows(x: np.ndarray) -> np.ndarray:
+    """``x`` with zero rows appended up to a multiple of ``ROW_BLOCK``.
+
+    BLAS computes full blocks of rows with one kernel and a remainder with others, whose rounding
+    differs in the last bit: without padding, a row's result would depend on how many other rows share
+    its batch. Padded, it does not, so a group's actions are the same whichever groups it is batched
+    with (the engines' same-results guarantee). The cost is a copy of the few rows of one env step.
+    """
+    n = x.shape[0]
+    if n % ROW_BLOCK == 0:
+        return x
+    out = np.zeros((n + ROW_BLOCK - n % ROW_BLOCK,) + x.shape[1:], dtype=x.dtype)
+    out[:n] = x
+    return out
+
+
 def numpy_mlp_forward(layers: NumpyLayers, x: np.ndarray, activation: Callable[[np.ndarray], np.ndarray] = np.tanh
                       ) -> np.ndarray:
     """Forward of an ``mlp`` from ``mlp_numpy_layers``: about 5x faster than torch on small batches.
 
     A torch call costs ~25 µs of dispatch per tiny batch, numpy ~5 µs, and acting calls the policy
     on a handful of rows every env step. ``activation`` must match the module's (tanh by default).
+    Each row's result is independent of the other rows in ``x``, to the bit (``pad_rows``).
     """
+    n = x.shape[0]
+    x = pad_rows(x)
     *hidden, (w_out, b_out) = layers
     for w, b in hidden:
         x = x @ w
@@ -49,7 +71,7 @@ def numpy_mlp_forward(layers: NumpyLayers, x: np.ndarray, activation: Callable[[
         x = activation(x)
     x = x @ w_out
     x += b_out
-    return x
+    return x[:n]
 
 
 def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:

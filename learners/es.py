@@ -43,6 +43,7 @@ from typing import Any, Mapping
 import gymnasium as gym
 import numpy as np
 
+from mlsh_backends.common import pad_rows
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, Range
 from mlsh_core.views import View
 
@@ -206,12 +207,12 @@ class ES(Learner):
     def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The mean policy where ``training`` is False, each env id's perturbation where it is True."""
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs_dim)
-        if training:
+        if training:  # per-row weights: each row is its own product
             pair, sign = self.members(env_ids)
             params = self.mean + (sign * float(self.config["noise_std"]))[:, None] * self._noise[pair]
-        else:
-            params = self.mean
-        out = self._forward(x, self._layers(params))
+            out = self._forward(x, self._layers(params))
+        else:  # padded, so that a row's result does not depend on the other rows (see pad_rows)
+            out = self._forward(pad_rows(x), self._layers(self.mean))[:x.shape[0]]
         if self._discrete:
             if not self.config["stochastic"]:
                 return out.argmax(axis=1).astype(np.int64) + self._action_start, {}

@@ -11,14 +11,15 @@ float32 rounding (tests/test_ppo_jax.py).
 What is jitted, and why the rest is not:
 - the whole update (all epochs and minibatches: a ``lax.scan`` of clip + Adam steps) is one call;
 - the pre-update pass (log-probs of the executed actions, values, next values) is one call;
-- acting on many rows is one call; on up to ``_NUMPY_MAX_ROWS`` rows a numpy forward of the same
-  weights is faster than dispatching a jitted call (measured: benchmarks/ppo_update.py), so acting
-  on a handful of envs per step stays numpy, as in ppo-torch;
+- acting is a numpy forward of the same weights, as in ppo-torch: on a handful of envs per step it is
+  faster than dispatching a jitted call (measured: benchmarks/ppo_update.py; the crossover is at
+  128-256 rows), and unlike XLA's padded buckets it gives a row the same result to the bit whatever
+  the other rows of its batch (``pad_rows``), which the engines' same results for any layout need;
 - GAE runs on the host with the reference ``mlsh_core.gae`` (microseconds next to the update), and the
   rollout stays numpy (pymunk and MuJoCo cannot run under jit).
 
 A view's size changes every iteration (a sub-policy sees the rows where it was active). jit compiles
-once per shape, so every array is padded to a size of ``bucket`` (for acting eight sizes per octave,
+once per shape, so every array is padded to a size of ``bucket`` (by default eight sizes per octave,
 <= 12.5% padding; for the update, whose compile takes seconds, two per octave, <= 50%) and the padding
 is masked out: the masked means equal ppo-torch's means over the real rows. The minibatch partition
 is ppo-torch's exactly: each epoch's permutation split into round(n / minibatch_size) (or
@@ -58,7 +59,6 @@ LOG_RATIO_BOUND = 20.0  # as ppo-torch's: exp of a larger log ratio overflows fl
 # An update compiles in seconds, an act call in a fraction: the update pads to a coarse grid (<= 50% padding,
 # two shapes per octave of view size; on Moving Bandits the 8-per-octave grid spent 3/4 of the time compiling).
 _UPDATE_PER_OCTAVE = 2
-_NUMPY_MAX_ROWS = 128  # up to here numpy beats a jitted call (measured crossover 128-256 rows); above, jit
 
 
 class _Static(NamedTuple):
@@ -90,6 +90,8 @@ def _log_prob_entropy(params: dict, head: jax.Array, actions: jax.Array, hp: _St
 
 @functools.partial(jax.jit, static_argnames="hp")
 def _act_forward(params: dict, obs: jax.Array, hp: _Static) -> tuple[jax.Array, jax.Array]:
+    """The jitted forward that acting does not use (see the module's docstring); benchmarks/ppo_update.py
+    times it against the numpy one."""
     return _heads(params, obs, hp)
 
 
@@ -221,6 +223,8 @@ class PPOJax(Learner):
 
         self.obs_rms = RunningMeanStd((self._obs_dim,))
         self._rng = np.random.default_rng(act_seed)  # acting samples
+        # the acting path by the most rows a call can have, not by each call's rows (see forward)
+        self._stacked = int(context.num_envs) <= _STACKED_MAX_ROWS
         self._shuffle = np.random.default_rng(shuffle_seed)  # minibatch permutations
 
     def _set_params(self, params: Mapping[str, Any]) -> None:
@@ -240,15 +244,17 @@ class PPOJax(Learner):
     # ------------------------------------------------------------------------------------------ act
 
     def forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Policy head (logits or mean) and value of normalised observations, by the fastest path for the size."""
-        n = obs.shape[0]
-        if n <= _STACKED_MAX_ROWS:
+        """Policy head (logits or mean) and value of normalised observations.
+
+        The stacked policy+value forward or the two apart, fixed per learner by the most rows a call can
+        have (``context.num_envs``), not by this call's rows: the two round differently in the last bit,
+        and a row's result must not depend on the other rows of its batch (the engines give the same run
+        for any layout of the groups).
+        """
+        if self._stacked:
             out = numpy_mlp_forward(self._np_stacked, obs)
             return out[:, :self._num_outputs], out[:, self._num_outputs]
-        if n <= _NUMPY_MAX_ROWS:
-            return numpy_mlp_forward(self._np_policy, obs), numpy_mlp_forward(self._np_value, obs)[:, 0]
-        head, value = _act_forward(self._params, _pad(obs, bucket(n)), self._hp)
-        return np.asarray(head)[:n], np.asarray(value)[:n]
+        return numpy_mlp_forward(self._np_policy, obs), numpy_mlp_forward(self._np_value, obs)[:, 0]
 
     def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).

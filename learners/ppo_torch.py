@@ -102,6 +102,9 @@ class PPOTorch(Learner):
 
         self.obs_rms = RunningMeanStd((self._obs_dim,))
         self._rng = np.random.default_rng(act_seed)  # acting samples
+        # the acting path by the most rows a call can have, not by each call's rows: the two round differently
+        # in the last bit, and a row's action must not depend on the other rows of its batch
+        self._stacked = int(context.num_envs) <= _STACKED_MAX_ROWS
         self._shuffle = make_generator(shuffle_seed)  # minibatch permutations
         self._refresh_numpy_mirror()
 
@@ -135,7 +138,7 @@ class PPOTorch(Learner):
         Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs).
         """
         x = self.normalize(obs)
-        if x.shape[0] <= _STACKED_MAX_ROWS:
+        if self._stacked:
             out = numpy_mlp_forward(self._np_stacked, x)
             head, value = out[:, :self._num_outputs], out[:, self._num_outputs]
         else:

@@ -199,7 +199,7 @@ class _Streams:
                 job.sub_rngs[:] = acting_streams(job.stream_seed, K, job.sub_rngs)
         self.rows: list[RowStreams | None] = []
         self.own: list[Any] = []  # each sub-policy's own generator, put back at the end
-        for k, sub in enumerate(subs):
+        for sub in subs:
             rs = RowStreams(f"sub-policy learner {type(sub).__name__}")
             own = sub.use_acting_rng(rs)
             self.rows.append(rs if own is not None else None)

@@ -213,18 +213,13 @@ def test_view_sizes_of_one_bucket_compile_once():
     learner = make()  # the default master: shares the compiled functions with the equality test's
     learner.update(random_view(learner, 300))
     def compiled():  # how many shapes each jitted function has compiled for
-        return {name: getattr(ppo_jax, name)._cache_size() for name in ("_update", "_evaluate", "_act_forward")}
+        return {name: getattr(ppo_jax, name)._cache_size() for name in ("_update", "_evaluate")}
 
     counts = compiled()
     learner.update(random_view(learner, 290, seed=2))  # 290 and 300 rows (5 minibatches of 58-60): one bucket
-    obs = np.zeros((170, 6), np.float32)  # above _NUMPY_MAX_ROWS: the jitted act
-    learner.act(obs[:150], np.arange(150), True)
-    counts_act = compiled()
-    learner.act(obs[:160], np.arange(160), True)  # 150 and 160 rows: both padded to 160
-    assert compiled() == counts_act
-    assert {k: counts_act[k] for k in ("_update", "_evaluate")} == {k: counts[k] for k in ("_update", "_evaluate")}
-    learner.act(obs, np.arange(170), True)  # another bucket (176): one more compile
-    assert compiled()["_act_forward"] == counts_act["_act_forward"] + 1
+    assert compiled() == counts
+    learner.act(np.zeros((170, 6), np.float32), np.arange(170), True)  # acting is numpy: no compile
+    assert compiled() == counts
 
 
 def test_state_round_trip_resumes_exactly_box(tmp_path):

@@ -21,6 +21,7 @@ steps/s = G * D / T(G). The driver is the bottleneck once G * (t_result + D * f 
 t_group; the table projects the paper's 120 cores and 1000 cores from the measured inputs.
 
     nice python benchmarks/ray_engine.py                             # ant_twowalk and moving_bandits
+    python benchmarks/ray_engine.py --from-run runs/ant_twowalk-seed0   # a run's steady state (joint groups)
     python benchmarks/ray_engine.py --tasks moving_bandits --iterations 5 --quick
 
 Measure on free cores: on a loaded machine the workers wait for time slices and the speedup says more
@@ -42,8 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a sourc
 
 import numpy as np  # noqa: E402
 
+from mlsh_core import checkpoint  # noqa: E402
 from mlsh_core.engines import make_trainer  # noqa: E402
-from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
+from mlsh_core.trainer import CHECKPOINT_NAME, MetaTrainer, RunConfig  # noqa: E402
 
 PAPER_CORES = 120
 BIG_CORES = 1000
@@ -56,9 +58,11 @@ def settings(task: str, quick: bool, seed: int) -> dict:
     return out
 
 
-def measure(cfg: dict, engine: str, workers: int | None, iterations: int) -> dict:
+def measure(cfg: dict, engine: str, workers: int | None, iterations: int, state: dict | None = None) -> dict:
     start = time.perf_counter()
-    trainer = make_trainer(RunConfig(**cfg, engine=engine, workers=workers))
+    trainer = make_trainer(RunConfig(**{**cfg, "engine": engine, "workers": workers}))
+    if state is not None:
+        trainer.load_state(state)
     startup = time.perf_counter() - start
     try:
         with contextlib.redirect_stderr(io.StringIO()):
@@ -88,10 +92,12 @@ def measure(cfg: dict, engine: str, workers: int | None, iterations: int) -> dic
         trainer.close()
 
 
-def group_alone(cfg: dict, iterations: int) -> dict:
+def group_alone(cfg: dict, iterations: int, state: dict | None = None) -> dict:
     """One group's iteration alone (what a worker with one group does), the size of what it sends back,
     and the φ update's cost per joint row, all in this process."""
     trainer = MetaTrainer(RunConfig(**cfg))
+    if state is not None:
+        trainer.load_state(state)
     try:
         g = trainer.groups[0]
         g.run_iteration(trainer.subs)
@@ -101,9 +107,11 @@ def group_alone(cfg: dict, iterations: int) -> dict:
             result = g.run_iteration(trainer.subs)
             times.append(time.perf_counter() - t)
             sizes.append(len(pickle.dumps((result, g.state()))))
-        # the φ update on joint views: run the loop until joint rows reach the subs, timing _update_subs
-        upd, joint_rows = [], 0
-        for _ in range(4 * (trainer.cfg.warmup + trainer.cfg.joint)):
+        # the φ update on joint views: every group put into its joint phase (its warmup cut to 0)
+        for x in trainer.groups:
+            x.task_warmup = 0
+        upd = []
+        for _ in range(iterations):
             jobs = [x.begin_iteration() for x in trainer.groups]
             from mlsh_core.rollout import collect_rollouts
 
@@ -115,9 +123,6 @@ def group_alone(cfg: dict, iterations: int) -> dict:
             trainer._update_subs(results)
             if n:
                 upd.append((time.perf_counter() - t) / n)
-                joint_rows += n
-                if len(upd) >= iterations:
-                    break
         bcast = len(pickle.dumps([s.acting_state() for s in trainer.subs]))
         return {"t_group": float(np.median(times)), "result_bytes": float(np.mean(sizes)),
                 "t_update_row": float(np.median(upd)) if upd else float("nan"), "acting_bytes": bcast}
@@ -139,6 +144,8 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="short iterations: check that it runs")
+    p.add_argument("--from-run", default=None, help="start every row from this run's checkpoint (read only): its "
+                   "steady state, where groups are in the joint phase and φ is updated every iteration")
     args = p.parse_args()
     import ray
 
@@ -146,11 +153,17 @@ def main() -> None:
     ray.init(num_cpus=max(args.workers), include_dashboard=False, logging_level="WARNING")
     load = os.getloadavg()
     try:
-        for task in args.tasks:
-            cfg = settings(task, args.quick, args.seed)
-            rows = [measure(cfg, "local", None, args.iterations)]
-            rows += [measure(cfg, "ray", w, args.iterations) for w in args.workers]
-            alone = group_alone(cfg, max(3, args.iterations // 2))
+        for task in args.tasks if not args.from_run else [None]:
+            state = None
+            if args.from_run:
+                state = checkpoint.load(Path(args.from_run) / CHECKPOINT_NAME)
+                cfg = {**state["config"], "total_steps": 10**12}
+                task = cfg["task"]
+            else:
+                cfg = settings(task, args.quick, args.seed)
+            rows = [measure(cfg, "local", None, args.iterations, state)]
+            rows += [measure(cfg, "ray", w, args.iterations, state) for w in args.workers]
+            alone = group_alone(cfg, max(3, args.iterations // 2), state)
             base = rows[0]
             one = next((r for r in rows if r["engine"] == "ray" and r["workers"] == 1), None)
             print(f"\n{task}: G={base['groups']} groups, D={base['D']}, {args.iterations} iterations per row after "

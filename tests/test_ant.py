@@ -273,5 +273,6 @@ def test_tiny_mlsh_run_with_ppo_torch(task):
     assert any(r["phase"] == "joint" for r in rows)
     assert any(k.startswith("sub") and k.endswith("/policy_loss") for r in rows for k in r)
     assert all(math.isfinite(r["episode_return_mean"]) for r in rows)
-    if task != "ant_obstacle":  # random actions pay the control cost and make little progress
-        assert all(r["episode_return_mean"] < 0 for r in rows)
+    if task != "ant_obstacle":  # random actions pay the control cost and make little progress (on average:
+        # one 60-step episode of flailing can end a little ahead)
+        assert np.mean([r["episode_return_mean"] for r in rows]) < 0

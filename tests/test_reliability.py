@@ -333,6 +333,9 @@ TRAIN_ROWS = [
     ("--master-opt", "epochs=2.5"), ("--master-opt", "bogus=1"), ("--sub-opt", "clip_coef=NaN"),
     ("--sub-opt", "hidden_sizes=[0]"), ("--sub-opt", "hidden_sizes=[100000000]"),
     ("--task-opt", "bogus=1"), ("--task-opt", ""),
+    ("--engine", ""), ("--engine", "spark"), ("--ray-address", ""), ("--ray-address", " "),
+    *[(flag, v) for flag in ("--workers", "--max-restarts", "--worker-timeout") for v in ("-1", "x", "")],
+    ("--workers", "0"), ("--worker-timeout", "0"), ("--worker-timeout", "nan"), ("--worker-timeout", "inf"),
 ]
 
 

@@ -1,9 +1,8 @@
-"""Learners updated one by one (``update``) against all in one call (``update_many``), and acting for K
-sub-policies with K ``act`` calls against one ``act_many`` call. Prints a table.
+"""Learners updated one by one (``update``) against all in one call (``update_many``). Prints a table.
 
 The shapes of the training loop on Moving Bandits: 8 masters (Discrete(2), minibatch 64, 10 epochs) on
-views of ~200-260 rows, 2 sub-policies (15 minibatches, 10 epochs) on views of ~2000-4000 rows, and
-acting for K sub-policies on the rows of one env step (8 groups x 40 envs). Every case is measured in
+views of ~200-260 rows, and 2 sub-policies (15 minibatches, 10 epochs) on views of ~2000-4000 rows
+(the trainer stacks only the sub-policies; masters stay one by one). Every case is measured in
 CPU seconds of this process (``time.process_time``, the median over repeats after a warm-up, so jax's
 compiles are left out), which a shared machine disturbs less than wall time; loop and batch run
 one after the other in the same process. For ppo-jax the batched update is ``update_vmapped`` (its
@@ -76,26 +75,6 @@ def main() -> None:
             together = getattr(cls, "update_vmapped", cls.update_many)
             many = cpu(lambda: together(learners, views), args.repeats)
             print(f"| {name} | {label} | {loop:.3f} | {many:.3f} | {loop / many:.1f}x |", flush=True)
-        for k, space in ((2, gym.spaces.Discrete(5)), (4, gym.spaces.Discrete(4))):
-            subs = [make(name, "sub", space, 10 + i) for i in range(k)]
-            rng = np.random.default_rng(0)
-            choice = rng.integers(k, size=320)
-            obs = rng.normal(size=(320, 6)).astype(np.float32)
-            rows = [np.flatnonzero(choice == i) for i in range(k)]
-            obs_list, ids = [obs[r] for r in rows], [r for r in rows]
-            steps = 200
-
-            def looped():
-                for _ in range(steps):
-                    for sub, o, e in zip(subs, obs_list, ids):
-                        sub.act(o, e, True)
-
-            def batched():
-                for _ in range(steps):
-                    cls.act_many(subs, obs_list, ids, [True] * k)
-            loop, many = cpu(looped, args.repeats), cpu(batched, args.repeats)
-            print(f"| {name} | act, K={k} on 320 rows (per step, µs) | {1e6 * loop / steps:.0f} "
-                  f"| {1e6 * many / steps:.0f} | {loop / many:.1f}x |", flush=True)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ from typing import Any, Mapping
 import gymnasium as gym
 import numpy as np
 
+from mlsh_backends.common import pad_rows
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, Range
 from mlsh_core.views import View
 
@@ -206,12 +207,12 @@ class ES(Learner):
     def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """The mean policy where ``training`` is False, each env id's perturbation where it is True."""
         x = np.asarray(obs, dtype=np.float32).reshape(-1, self._obs_dim)
-        if training:
+        if training:  # per-row weights: each row is its own product
             pair, sign = self.members(env_ids)
             params = self.mean + (sign * float(self.config["noise_std"]))[:, None] * self._noise[pair]
-        else:
-            params = self.mean
-        out = self._forward(x, self._layers(params))
+            out = self._forward(x, self._layers(params))
+        else:  # padded, so that a row's result does not depend on the other rows (see pad_rows)
+            out = self._forward(pad_rows(x), self._layers(self.mean))[:x.shape[0]]
         if self._discrete:
             if not self.config["stochastic"]:
                 return out.argmax(axis=1).astype(np.int64) + self._action_start, {}
@@ -296,6 +297,24 @@ class ES(Learner):
                     raise ValueError(f"parameter {key!r} has shape {value.shape}, expected {target.shape}")
                 target[...] = value
         self.mean = mean
+
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the mean and the seed of the generation's noise (the noise is redrawn from it)."""
+        return {"mean": self.mean.copy(), "generation_seed": self._gen_seed, "num_pairs": self.num_pairs}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        if int(state["num_pairs"]) != self.num_pairs or np.asarray(state["mean"]).shape != (self.num_params,):
+            raise ValueError(f"es acting state is for {state['num_pairs']} pairs and {np.asarray(state['mean']).shape}"
+                             f" parameters; this learner has {self.num_pairs} and ({self.num_params},)")
+        self.mean = np.array(state["mean"], np.float32)
+        if int(state["generation_seed"]) != self._gen_seed:
+            self._gen_seed = int(state["generation_seed"])
+            self._noise = np.random.default_rng(self._gen_seed).standard_normal(
+                (self.num_pairs, self.num_params), dtype=np.float32)
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        own, self._act_rng = self._act_rng, rng
+        return own
 
     def state(self) -> dict[str, Any]:
         """Mean, Adam moments and count, the RNG, and the seed of the current generation's noise."""

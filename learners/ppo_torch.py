@@ -102,6 +102,9 @@ class PPOTorch(Learner):
 
         self.obs_rms = RunningMeanStd((self._obs_dim,))
         self._rng = np.random.default_rng(act_seed)  # acting samples
+        # the acting path by the most rows a call can have, not by each call's rows: the two round differently
+        # in the last bit, and a row's action must not depend on the other rows of its batch
+        self._stacked = int(context.num_envs) <= _STACKED_MAX_ROWS
         self._shuffle = make_generator(shuffle_seed)  # minibatch permutations
         self._refresh_numpy_mirror()
 
@@ -135,7 +138,7 @@ class PPOTorch(Learner):
         Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs).
         """
         x = self.normalize(obs)
-        if x.shape[0] <= _STACKED_MAX_ROWS:
+        if self._stacked:
             out = numpy_mlp_forward(self._np_stacked, x)
             head, value = out[:, :self._num_outputs], out[:, self._num_outputs]
         else:
@@ -147,15 +150,6 @@ class PPOTorch(Learner):
         else:
             actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
         return actions, {"value": value.astype(np.float32)}
-
-    @classmethod
-    def act_many(cls, learners: Sequence[Learner], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
-                 training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
-        """``act`` of every learner on its rows, one batched numpy forward for all (``ppo_common.act_many``):
-        the loop's actions (each learner's own statistics and RNG), to float32 rounding of the values."""
-        if len({id(lr) for lr in learners}) < 2 or not ppo_common.same_architecture(learners):
-            return super().act_many(learners, obs_list, env_ids_list, training_list)
-        return ppo_common.act_many(learners, obs_list)
 
     # ------------------------------------------------------------------------------------------ update
 
@@ -444,6 +438,19 @@ class PPOTorch(Learner):
             with torch.no_grad():
                 self.log_std.copy_(torch.from_numpy(log_std.copy()))
         self._refresh_numpy_mirror()
+
+    def acting_state(self) -> dict[str, Any]:
+        """What ``act`` reads: the parameters and the observation statistics (no Adam moments)."""
+        return {"parameters": self.parameters(), "obs_rms": self.obs_rms.state()}
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        self.load_parameters(state["parameters"])
+        self.obs_rms.load_state(state["obs_rms"])
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        """Acting draws one uniform (Discrete) or one normal per action dimension (Box) per row."""
+        own, self._rng = self._rng, rng
+        return own
 
     def state(self) -> dict[str, Any]:
         """Parameters, Adam state (``ppo_common.adam_state``), observation statistics and both RNG states:

@@ -161,24 +161,12 @@ class Learner(abc.ABC):
         """Learn from this learner's view of the experience; return scalar losses/diagnostics."""
 
     @classmethod
-    def act_many(cls, learners: Sequence["Learner"], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
-                 training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
-        """``learners[i].act(obs_list[i], env_ids_list[i], training_list[i])`` for every i, in one call.
-
-        The rollout calls this once per step for all sub-policies (all learners of this class). A learner
-        may override it to act for all of them at once (stacked weights); it must give what the loop gives:
-        each learner draws from its own RNG streams, in the order of the list. The default is the loop.
-        """
-        return [learner.act(obs, env_ids, training)
-                for learner, obs, env_ids, training in zip(learners, obs_list, env_ids_list, training_list)]
-
-    @classmethod
     def update_many(cls, learners: Sequence["Learner"], views: Sequence["View"]) -> list[dict[str, float]]:
         """``learners[i].update(views[i])`` for every i (distinct learners of this class), in one call.
 
-        The trainer updates all masters that are due in an iteration with one call, and all sub-policies
-        with another. A learner may override it to update them together (stacked parameters); each keeps
-        its own parameters, optimizer state and RNG, and the results must be the loop's (to float32
+        The trainer updates all sub-policies of an iteration with one call (on the driver, whatever the
+        engine). A learner may override it to update them together (stacked parameters); each keeps its
+        own parameters, optimizer state and RNG, and the results must be the loop's (to float32
         rounding). The default is the loop.
         """
         return [learner.update(view) for learner, view in zip(learners, views)]
@@ -202,23 +190,35 @@ class Learner(abc.ABC):
     def load_state(self, state: Mapping[str, Any]) -> None:
         """Restore what ``state()`` returned."""
 
+    # -- optional: what running the groups elsewhere needs (defaults that are always correct) -------
+
+    def acting_state(self) -> dict[str, Any]:
+        """All that ``act`` reads (weights, observation statistics, exploration schedule, population),
+        and nothing only ``update`` needs: what a copy of this learner in another process loads with
+        ``load_acting_state`` to act exactly as this one. The default is the whole ``state()``; a learner
+        with a large state (optimizer moments, a replay buffer) returns less."""
+        return self.state()
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        """Take what ``acting_state()`` returned; afterwards ``act`` gives what the source's would."""
+        self.load_state(state)
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        """Make ``act`` draw all its randomness from ``rng`` and return the generator it drew from, or
+        None where this learner does not support it (the default).
+
+        The rollout hands a sub-policy each group's own stream this way (``mlsh_core.rollout.RowStreams``,
+        a numpy ``Generator`` stand-in), so a group's actions do not depend on the other groups in the
+        batch. What ``act`` draws must be row-aligned: ``random``, ``standard_normal`` or ``integers``
+        with a size that starts with the number of rows."""
+        return None
+
 
 def _by_class(learners: Sequence[Learner]) -> dict[type, list[int]]:
     groups: dict[type, list[int]] = {}
     for i, learner in enumerate(learners):
         groups.setdefault(type(learner), []).append(i)
     return groups
-
-
-def act_all(learners: Sequence[Learner], obs_list: Sequence[np.ndarray], env_ids_list: Sequence[np.ndarray],
-            training_list: Sequence[bool]) -> list[tuple[np.ndarray, dict[str, np.ndarray]]]:
-    """Each learner's ``act`` on its own rows, through one ``act_many`` call per learner class (in list order)."""
-    out: list[Any] = [None] * len(learners)
-    for cls, idx in _by_class(learners).items():
-        for i, result in zip(idx, cls.act_many([learners[i] for i in idx], [obs_list[i] for i in idx],
-                                               [env_ids_list[i] for i in idx], [training_list[i] for i in idx])):
-            out[i] = result
-    return out
 
 
 def update_all(learners: Sequence[Learner], views: Sequence["View"]) -> list[dict[str, float]]:

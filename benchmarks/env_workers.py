@@ -39,10 +39,11 @@ def measure(args: argparse.Namespace, workers: int) -> dict:
         trainer = MetaTrainer(cfg)  # no out folder: nothing is written
         trainer.load_state(state)
     else:
-        trainer = MetaTrainer(RunConfig(task=args.task, seed=args.seed, env_workers=workers, total_steps=10**12))
+        cfg = RunConfig(task=args.task, seed=args.seed, env_workers=workers, total_steps=10**12)
+        trainer = MetaTrainer(cfg)
     try:
         trainer.step()  # warm-up iteration (first calls, worker imports), not timed
-        with timed_loop_parts() as (times, _), contextlib.redirect_stderr(io.StringIO()):
+        with timed_loop_parts((cfg.master, cfg.sub)) as (times, _), contextlib.redirect_stderr(io.StringIO()):
             steps0, start = trainer.env_steps, time.perf_counter()
             joint = 0
             for _ in range(args.iterations):

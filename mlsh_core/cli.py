@@ -42,6 +42,7 @@ RESUMABLE = ("total_steps", "checkpoint_every", "eval_tasks", "eval_iterations",
 MAX_SEED = 2**63 - 1
 MAX_FPS = 1000.0
 MAX_EPISODES = 10_000
+MAX_VIDEO_SIZE = 4096  # pixels per side of a rendered frame
 
 
 class UsageError(Exception):
@@ -233,6 +234,9 @@ def add_render_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames per second of the video (default %(default)s)")
     p.add_argument("--episodes", type=integer(1, MAX_EPISODES), default=render.PICTURE_EPISODES,
                    help="forced episodes per sub-policy in a picture (default %(default)s)")
+    p.add_argument("--size", type=integer(16, MAX_VIDEO_SIZE), metavar="PX",
+                   help="video frames PX x PX, for the MuJoCo tasks (default: the env's, 480); smaller frames "
+                   "give smaller GIFs")
     p.add_argument("--out", type=nonempty, help=f"FILE{'|'.join(render.VIDEO_SUFFIXES)} (video) or "
                    f"FILE{'|'.join(render.PICTURE_SUFFIXES)} (picture); default RUN/render.gif")
 
@@ -585,7 +589,14 @@ def cmd_render(args: argparse.Namespace) -> int:
                                                max_steps=args.max_steps, task=task)
             print(f"wrote {path}")
             return 0
-        env = tasks.make_env(render_mode="rgb_array")
+        size = {} if args.size is None else {"width": args.size, "height": args.size}
+        try:
+            env = tasks.make_env(render_mode="rgb_array", **size)
+        except TypeError as exc:
+            if not size:
+                raise
+            raise UsageError(f"--size applies to tasks whose envs take width and height (the MuJoCo tasks); "
+                             f"{tasks.name!r} does not ({exc})") from exc
         try:
             ep = render.episode(env, trainer.subs, trainer.cfg.macro_duration, task, master=group.master,
                                 master_env_id=int(group.env_ids[0]), sub=args.sub, seed=args.seed,

@@ -152,7 +152,9 @@ def test_render_cli_video_picture_and_errors(tmp_path):
     assert res.returncode == 0 and (tmp_path / "subs.png").stat().st_size > 0, res.stderr
     for args, message in [(["--sub", "4"], "--sub must be a sub-policy index in 0..3"),
                           (["--out", str(tmp_path / "x.txt")], "--out must end in one of"),
-                          (["--task", "moving_bandits", "--sub", "0"], "transfer needs the same observation")]:
+                          (["--task", "moving_bandits", "--sub", "0"], "transfer needs the same observation"),
+                          (["--size", "64"], "--size applies to tasks whose envs take width and height"),
+                          (["--size", "8"], "--size")]:
         res = mlsh("render", "--run", str(run), *args)
         assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
     res = mlsh("eval", "--run", str(run), "--task", "moving_bandits")

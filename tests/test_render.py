@@ -159,3 +159,25 @@ def test_render_cli_video_picture_and_errors(tmp_path):
         assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
     res = mlsh("eval", "--run", str(run), "--task", "moving_bandits")
     assert res.returncode == 2 and "transfer needs the same" in res.stderr
+
+
+@pytest.mark.torch
+@pytest.mark.mujoco
+@pytest.mark.slow
+def test_render_size_gives_smaller_frames_on_a_mujoco_task(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("mujoco")
+    imageio = pytest.importorskip("imageio.v3")
+    run = tmp_path / "ant"
+    cfg = RunConfig(task="ant_twowalk", groups=1, envs_per_group=1, rollout_steps=40, macro_duration=20,
+                    warmup=1, joint=1, total_steps=40, seed=0, task_opts={"max_episode_steps": 40})
+    trainer = MetaTrainer(cfg, run)
+    trainer.train()
+    trainer.close()
+    out = tmp_path / "small.gif"
+    res = subprocess.run([sys.executable, "-m", "mlsh_core.cli", "render", "--run", str(run), "--sub", "1",
+                          "--max-steps", "3", "--size", "48", "--out", str(out)], capture_output=True, text=True,
+                         timeout=240)
+    assert res.returncode == 0, res.stderr
+    frames = imageio.imread(out, index=None)
+    assert frames.shape[1:3] == (48, 48) and len(frames) == 4  # the reset's frame and one per step

@@ -92,27 +92,6 @@ def stack_mlps_numpy(a: NumpyLayers, b: NumpyLayers) -> NumpyLayers:
     return layers
 
 
-_STACKS: dict[tuple[int, ...], tuple[list[NumpyLayers], NumpyLayers]] = {}  # a few recent stacks, by identity
-
-
-def _stacked_weights(layer_sets: list[NumpyLayers]) -> NumpyLayers:
-    """Layer i of every set stacked on a leading axis: (U, in, out) weights, (U, 1, out) biases.
-
-    Cached by the identity of the layer lists (a learner builds new lists when its weights change);
-    the cache holds the lists themselves, so an identity is never reused while cached.
-    """
-    key = tuple(id(ls) for ls in layer_sets)
-    hit = _STACKS.get(key)
-    if hit is not None and all(a is b for a, b in zip(hit[0], layer_sets)):
-        return hit[1]
-    stacked = [(np.stack([ls[i][0] for ls in layer_sets]), np.stack([ls[i][1] for ls in layer_sets])[:, None, :])
-               for i in range(len(layer_sets[0]))]
-    if len(_STACKS) >= 8:
-        _STACKS.pop(next(iter(_STACKS)))
-    _STACKS[key] = (list(layer_sets), stacked)
-    return stacked
-
-
 def categorical_sample_numpy(logits: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One int64 sample per row by inverse CDF: one uniform per row, reproducible from ``rng``."""
     cdf = np.exp(logits - logits.max(axis=-1, keepdims=True)).cumsum(axis=-1)

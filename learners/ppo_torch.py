@@ -247,8 +247,9 @@ class PPOTorch(Learner):
     def update_many(cls, learners: Sequence["PPOTorch"], views: Sequence[View]) -> list[dict[str, float]]:
         """``update`` of every learner on its view, with stacked parameters: one batched step for all.
 
-        G masters of ~30 minibatch steps each cost G x 30 torch steps of ~1 ms of per-op overhead in the
-        loop; stacked, each op runs once for all learners (batched matmuls on (L, rows, features)).
+        L learners of ~30 minibatch steps each cost L x 30 torch steps of ~1 ms of per-op overhead in the
+        loop; stacked, each op runs once for all learners (batched matmuls on (L, rows, features)). The
+        trainer calls it for the K sub-policies of an iteration.
         Each learner keeps its own parameters, Adam moments and step count (one fused Adam kernel over
         the learners' rows), statistics and minibatch generator; views of different sizes are padded
         and masked (masked means, no-op steps after a shorter plan). The result is each learner's
@@ -320,7 +321,6 @@ class PPOTorch(Learner):
         beta1, beta2 = first.optimizer.param_groups[0]["betas"]
         lr_value, eps = float(first.config["lr"]), float(first.config["adam_eps"])
         rows_of = [flat[j] for j in range(L)]
-        grads_of = None
 
         arange = torch.arange(L).unsqueeze(1)
         failed = [False] * L
@@ -390,9 +390,10 @@ class PPOTorch(Learner):
 
         flat_np, avg_np, sq_np = flat.detach().numpy(), exp_avg.numpy(), exp_avg_sq.numpy()
         stats = record.numpy().astype(np.float64)
+
+        def unflat(row: np.ndarray) -> dict[str, np.ndarray]:
+            return {k: row[a:b].reshape(sh).copy() for k, a, b, sh in zip(names, offsets[:-1], offsets[1:], shapes)}
         for j, (lr, i) in enumerate(zip(group, todo)):
-            unflat = lambda row: {k: row[a:b].reshape(sh).copy()  # noqa: E731
-                                  for k, a, b, sh in zip(names, offsets[:-1], offsets[1:], shapes)}
             lr.load_parameters(unflat(flat_np[j]))
             lr._load_adam_state(ppo_common.adam_state(int(step_counts[j].item()), unflat(avg_np[j]), unflat(sq_np[j])))
             if failed[j]:

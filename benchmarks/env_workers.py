@@ -5,11 +5,12 @@ sub-policy updates, no checkpoints) once per worker count, from the same start: 
 ``--from-run DIR`` the state of an existing run's checkpoint (its steady state: every iteration then
 has joint groups and a φ update, which a fresh staggered run reaches only after W+U iterations). The
 run folder is only read. Reports env steps/s, the speedup over 0 workers, the time split, and Amdahl's
-bound: the updates and views stay in the trainer's process, so with P workers the loop cannot beat
-1 / (s + (1 - s) / P), where s is the share of the 0-worker loop that is not rollout.
+bound: the updates and views stay in the trainer's process, and P workers step the envs in P + 1
+processes with the trainer's own, so the loop cannot beat 1 / (s + (1 - s) / (P + 1)), where s is
+the share of the 0-worker loop that is not rollout.
 
-    python benchmarks/env_workers.py --task ant_twowalk --iterations 6 --workers 0 2
-    python benchmarks/env_workers.py --from-run runs/ant_twowalk-seed0 --iterations 6
+    python benchmarks/env_workers.py --task ant_twowalk --iterations 6 --workers 0 1
+    python benchmarks/env_workers.py --from-run runs/ant_twowalk-seed0 --iterations 3 --repeats 3
 """
 from __future__ import annotations
 
@@ -64,23 +65,33 @@ def main() -> None:
     p.add_argument("--task", default="ant_twowalk")
     p.add_argument("--from-run", default=None, help="start from this run's checkpoint (read only)")
     p.add_argument("--iterations", type=int, default=6)
-    p.add_argument("--workers", type=int, nargs="+", default=[0, 2])
+    p.add_argument("--workers", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--repeats", type=int, default=1,
+                   help="measure the worker counts this many times, interleaved; the median row of each is shown "
+                        "(a shared machine's speed drifts by tens of percent from one minute to the next)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
-    rows = [measure(args, w) for w in args.workers]
+    runs: dict[int, list[dict]] = {w: [] for w in args.workers}
+    for _ in range(args.repeats):
+        for w in args.workers:
+            runs[w].append(measure(args, w))
+    rows = [sorted(runs[w], key=lambda r: r["rate"])[len(runs[w]) // 2] for w in args.workers]
     base = rows[0]
     s = 1.0 - base["split"]["rollouts"]
-    print(f"\n{args.task if not args.from_run else args.from_run}: {args.iterations} meta-iterations per row")
-    print("| env workers | env steps/s | speedup | joint share | rollouts | master upd | sub upd | views | other "
-          "| Amdahl bound |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"\n{args.task if not args.from_run else args.from_run}: {args.iterations} meta-iterations per row, "
+          f"median of {args.repeats}")
+    print("| env workers | env steps/s | all repeats | speedup | joint share | rollouts | master upd | sub upd | views "
+          "| other | Amdahl bound |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        p_ = max(r["workers"], 1)
-        bound = 1.0 / (s + (1.0 - s) / p_)
+        procs = r["workers"] + 1 if r["workers"] else 1  # the trainer's process steps a share of the envs too
+        bound = 1.0 / (s + (1.0 - s) / procs)
         sp = " | ".join(f"{100 * r['split'][k]:.0f}%" for k in (*PARTS, "other"))
-        print(f"| {r['workers']} | {r['rate']:.0f} | {r['rate'] / base['rate']:.2f}x | {r['joint']:.2f} | {sp} "
-              f"| {bound:.2f}x |")
-    print(f"serial share of the {base['workers']}-worker loop (not rollout): {s:.2f}")
+        every = ", ".join(f"{x['rate']:.0f}" for x in runs[r["workers"]])
+        print(f"| {r['workers']} | {r['rate']:.0f} | {every} | {r['rate'] / base['rate']:.2f}x | {r['joint']:.2f} | "
+              f"{sp} | {bound:.2f}x |")
+    print(f"serial share of the {base['workers']}-worker loop (not rollout): {s:.2f}; P workers step the envs in "
+          "P + 1 processes with the trainer's, hence Amdahl's bound 1 / (s + (1 - s) / (P + 1))")
 
 
 if __name__ == "__main__":

@@ -1,13 +1,19 @@
 """Env worker processes: the groups' vector envs stepped in parallel, one process per core.
 
 The rollout is bound by the simulator on the 3D tasks (a MuJoCo Ant step costs far more than acting),
-so the envs are what to spread over cores. ``EnvWorkers(W)`` starts W processes; ``make_vec(tasks, n,
-group)`` builds group ``group``'s vector env inside worker ``group % W`` and returns a
-``RemoteVectorEnv`` proxy. The rollout sends every group's actions first (``step_async``) and then
-collects the results (``step_wait``), so the workers step their groups at the same time while the
-trainer's process waits. Acting, views and updates stay in the trainer's process: a group's
-trajectory is exactly the one its local env would give (same seeds, same order of calls), so a run's
-metrics do not depend on the number of workers.
+so the envs are what to spread over cores. ``EnvWorkers(P)`` starts P processes and the trainer's own
+process is one more slot: group g's vector env lives in slot ``g % (P + 1)``, slot P being the
+trainer's process, so on C free cores ``P = C - 1`` keeps every core stepping while none sits idle
+waiting for the others. ``make_vec(tasks, n, group)`` returns a ``RemoteVectorEnv`` proxy for a group
+of a worker, or ``None`` for a group that stays in the trainer's process.
+
+Every step of a worker's groups is one message each way: the rollout posts each group's actions
+(``step_async``); once all of a worker's groups are posted they go in one message, so the workers step
+while the trainer steps its own groups, and ``step_wait`` collects. Each message wakes a sleeping
+process, which costs a VM hundreds of µs, so one per group per step (measured: 2x slower MuJoCo steps
+in the workers) is what kept two workers from beating none. Acting, views and updates stay in the
+trainer's process: a group's trajectory is exactly the one its local env would give (same seeds, same
+order of calls), so a run's metrics do not depend on the number of workers.
 
 Standard library and numpy only; the workers import the task's module (and so MuJoCo) themselves.
 """
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import signal
+import time
 import traceback
 from multiprocessing.connection import Connection
 from typing import Any
@@ -29,18 +36,31 @@ class EnvWorkerError(RuntimeError):
     """A worker process failed (its env raised, or the process died)."""
 
 
+SPIN_SECONDS = 0.005  # how long a process polls its pipe before it sleeps on it
+
+
+def _spin(conn: Connection, seconds: float = SPIN_SECONDS) -> None:
+    """Poll ``conn`` for up to ``seconds`` before a blocking read: a vCPU that sleeps and is woken
+    thousands of times a second (each step's reply) runs 2x slower on a VM, measured; polling keeps
+    it awake through the trainer's acting, which takes milliseconds, and still sleeps through updates."""
+    deadline = time.perf_counter() + seconds
+    while not conn.poll() and time.perf_counter() < deadline:
+        pass
+
+
 def _serve(conn: Connection) -> None:
     """A worker's loop: (command, group, payload) in, (ok, result) out, in order."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle; it closes us
     envs: dict[int, gym.vector.VectorEnv] = {}
     while True:
         try:
+            _spin(conn)
             cmd, group, payload = conn.recv()
         except (EOFError, OSError):
             break
         try:
-            if cmd == "step":
-                result: Any = envs[group].step(payload)
+            if cmd == "step":  # payload: {group: actions} of every group of this worker that steps now
+                result: Any = {g: envs[g].step(a) for g, a in payload.items()}
             elif cmd == "reset":
                 result = envs[group].reset(**payload)
             elif cmd == "make":
@@ -65,13 +85,15 @@ def _serve(conn: Connection) -> None:
 
 
 class EnvWorkers:
-    """``num_workers`` processes hosting vector envs; a group's env lives in worker ``group % num_workers``."""
+    """``num_workers`` processes hosting vector envs, beside the trainer's own process: group g lives in
+    slot ``g % (num_workers + 1)``, where slot ``num_workers`` is the trainer's process."""
 
     def __init__(self, num_workers: int, start_method: str = "spawn") -> None:
         if not isinstance(num_workers, int) or num_workers < 1:
             raise ValueError(f"env workers must be a positive integer, got {num_workers!r}")
         ctx = mp.get_context(start_method)  # spawn: no copy of the trainer's torch/jax state in the workers
         self._conns: list[Connection] = []
+        self._channels: list[_Channel] = []
         self._procs = []
         for i in range(num_workers):
             parent, child = ctx.Pipe()
@@ -79,16 +101,24 @@ class EnvWorkers:
             proc.start()
             child.close()
             self._conns.append(parent)
+            self._channels.append(_Channel(parent))
             self._procs.append(proc)
 
     @property
     def num_workers(self) -> int:
         return len(self._conns)
 
-    def make_vec(self, tasks: TaskDistribution, num_envs: int, group: int) -> "RemoteVectorEnv":
-        """Build ``tasks.make_vec(num_envs)`` in a worker (``tasks`` must pickle) and return its proxy."""
-        conn = self._conns[group % len(self._conns)]
-        env = RemoteVectorEnv(conn, group)
+    def slot(self, group: int) -> int:
+        """The worker that steps ``group``'s envs; ``num_workers`` means the trainer's own process."""
+        return group % (len(self._conns) + 1)
+
+    def make_vec(self, tasks: TaskDistribution, num_envs: int, group: int) -> "RemoteVectorEnv | None":
+        """Build ``tasks.make_vec(num_envs)`` in group ``group``'s worker (``tasks`` must pickle) and
+        return its proxy; ``None`` for a group that the trainer's process steps itself."""
+        slot = self.slot(group)
+        if slot == len(self._conns):
+            return None
+        env = RemoteVectorEnv(self._channels[slot], group)
         env._send("make", (tasks, num_envs))
         n, obs_space, act_space, metadata = env._recv()
         env._setup(n, obs_space, act_space, metadata)
@@ -109,12 +139,69 @@ class EnvWorkers:
         self._conns, self._procs = [], []
 
 
+class _Channel:
+    """A worker's pipe, shared by its groups' proxies: their steps go as one message each way.
+
+    ``post`` queues a group's actions and sends the queue once every group of the worker that is
+    stepping has posted (or at once, when ``collect`` asks for a group whose actions are queued); the
+    reply holds every sent group's result until that group collects it."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+        self.groups: set[int] = set()  # the groups whose envs live in this worker
+        self.queued: dict[int, np.ndarray] = {}
+        self.sent: set[int] = set()
+        self.results: dict[int, Any] = {}
+
+    def post(self, group: int, actions: np.ndarray) -> None:
+        if group in self.queued or group in self.sent or group in self.results:
+            raise EnvWorkerError(f"group {group} stepped again before step_wait collected its last step")
+        self.queued[group] = actions
+        if len(self.queued) + len(self.sent) + len(self.results) == len(self.groups):
+            self.flush()
+
+    def drain(self) -> None:
+        """Send what is queued and keep its reply: another command may then go down the pipe."""
+        self.flush()
+        if self.sent:
+            self.results.update(_reply(self.conn, min(self.sent)))
+            self.sent.clear()
+
+    def flush(self) -> None:
+        if self.queued:
+            self.conn.send(("step", -1, self.queued))
+            self.sent.update(self.queued)
+            self.queued = {}
+
+    def collect(self, group: int) -> Any:
+        if group in self.queued:
+            self.flush()
+        if group not in self.results:
+            if group not in self.sent:
+                raise EnvWorkerError(f"step_wait for group {group} without a step_async before it")
+            self.results.update(_reply(self.conn, group))
+            self.sent.difference_update(self.results)
+        return self.results.pop(group)
+
+
+def _reply(conn: Connection, group: int) -> Any:
+    try:
+        _spin(conn)
+        ok, result = conn.recv()
+    except (EOFError, OSError) as exc:
+        raise EnvWorkerError(f"the env worker of group {group} died") from exc
+    if not ok:
+        raise EnvWorkerError(f"group {group}'s env failed in its worker: {result}")
+    return result
+
+
 class RemoteVectorEnv(gym.vector.VectorEnv):
     """A vector env in a worker process; ``step`` is ``step_async`` then ``step_wait``."""
 
-    def __init__(self, conn: Connection, group: int) -> None:
-        self._conn, self._group = conn, group
+    def __init__(self, channel: _Channel, group: int) -> None:
+        self._channel, self._conn, self._group = channel, channel.conn, group
         self._waiting = False
+        channel.groups.add(group)
 
     def _setup(self, num_envs: int, obs_space: gym.Space, act_space: gym.Space, metadata: dict) -> None:
         self.num_envs = num_envs
@@ -125,18 +212,13 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
 
     def _send(self, cmd: str, payload: Any) -> None:
         try:
+            self._channel.drain()  # replies come in order: steps in flight first
             self._conn.send((cmd, self._group, payload))
         except (BrokenPipeError, OSError) as exc:
             raise EnvWorkerError(f"the env worker of group {self._group} is gone ({exc})") from exc
 
     def _recv(self) -> Any:
-        try:
-            ok, result = self._conn.recv()
-        except (EOFError, OSError) as exc:
-            raise EnvWorkerError(f"the env worker of group {self._group} died") from exc
-        if not ok:
-            raise EnvWorkerError(f"group {self._group}'s env failed in its worker: {result}")
-        return result
+        return _reply(self._conn, self._group)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -144,12 +226,19 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
         return self._recv()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._send("step", np.asarray(actions))
+        """Queue this step; it goes to the worker with its other groups' (see ``_Channel``)."""
+        try:
+            self._channel.post(self._group, np.asarray(actions))
+        except (BrokenPipeError, OSError) as exc:
+            raise EnvWorkerError(f"the env worker of group {self._group} is gone ({exc})") from exc
         self._waiting = True
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         self._waiting = False
-        return self._recv()
+        try:
+            return self._channel.collect(self._group)
+        except (BrokenPipeError, OSError) as exc:
+            raise EnvWorkerError(f"the env worker of group {self._group} is gone ({exc})") from exc
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         self.step_async(actions)
@@ -165,3 +254,4 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
             self._recv()
         except EnvWorkerError:
             pass
+        self._channel.groups.discard(self._group)

@@ -293,11 +293,14 @@ def _step_envs(b: _Batch, t: int) -> None:
     """Step every group's env and record step t; where an episode ended, its successor is the final
     observation (the env has already reset), its return is recorded and its macro clock restarts."""
     final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
-    for job, sl in zip(b.jobs, b.slices):  # envs in worker processes start stepping now, all at once
-        if isinstance(job.env, RemoteVectorEnv):
+    remote = [isinstance(job.env, RemoteVectorEnv) for job in b.jobs]
+    for job, sl, far in zip(b.jobs, b.slices, remote):  # envs in worker processes start stepping now
+        if far:
             job.env.step_async(b.actions[sl])
-    for job, sl in zip(b.jobs, b.slices):
-        if isinstance(job.env, RemoteVectorEnv):
+    order = [i for i, far in enumerate(remote) if not far] + [i for i, far in enumerate(remote) if far]
+    for i in order:  # this process's own envs step while the workers step theirs
+        job, sl = b.jobs[i], b.slices[i]
+        if remote[i]:
             o, r, te, tr, info = job.env.step_wait()
         else:
             o, r, te, tr, info = job.env.step(b.actions[sl])

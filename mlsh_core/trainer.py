@@ -266,7 +266,8 @@ class MetaTrainer:
     def describe_engine(self) -> str:
         """Where the groups run, for the line a run prints at its start."""
         if self.env_workers is not None:
-            return f"engine local: this process, its envs stepped in {self.cfg.env_workers} env worker processes"
+            return (f"engine local: this process, its envs stepped here and in {self.cfg.env_workers} env worker "
+                    "processes")
         return "engine local: this process"
 
     @staticmethod
@@ -286,8 +287,9 @@ class MetaTrainer:
                              f"{_gib(have)} is available; lower them")
 
     def _remote_vec(self, group: int, num_envs: int) -> gym.vector.VectorEnv:
+        """Group ``group``'s env in its worker, or here for the groups of this process's own slot."""
         assert self.env_workers is not None
-        return self.env_workers.make_vec(self.tasks, num_envs, group)
+        return self.env_workers.make_vec(self.tasks, num_envs, group) or self.tasks.make_vec(num_envs)
 
     # -- learners ---------------------------------------------------------------------------------
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:

@@ -148,7 +148,8 @@ def main() -> None:
     p.add_argument("--joint", type=int, default=None)
     p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
                    help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation)")
-    p.add_argument("--env-workers", type=int, default=0, help="processes stepping the envs (2 on a 2-core machine)")
+    p.add_argument("--env-workers", type=int, default=0,
+                   help="worker processes stepping a share of the envs beside this one (1 on a 2-core machine)")
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()

@@ -145,8 +145,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                                ("total_steps", None, "stop after this many env steps in all"),
                                ("seed", None, "seed of the whole run"),
                                ("checkpoint_every", None, "iterations between checkpoints"),
-                               ("env_workers", None, "processes stepping the groups' envs in parallel, e.g. 2 on "
-                                                     "2 cores for the 3D tasks; same results (0: in this process)")):
+                               ("env_workers", None, "processes stepping a share of the groups' envs beside this "
+                                                     "one, e.g. 1 on 2 cores for the 3D tasks; same results (0: all "
+                                                     "here)")):
         label = f"{letter}, {what}" if letter else what
         kind = SEED if name == "seed" else integer(0) if name in ("env_workers", "warmup") else POSITIVE
         run.add_argument("--" + name.replace("_", "-"), type=kind, dest=name, metavar=letter or "INT",

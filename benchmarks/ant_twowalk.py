@@ -29,7 +29,8 @@ from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 
 
-def train(args: argparse.Namespace) -> tuple[float, int]:
+def train(args: argparse.Namespace) -> tuple[float, int, int]:
+    """(wall seconds, env steps of the run, env steps trained by this call: fewer when it resumed)."""
     out = Path(args.out)
     if (out / "checkpoint.mlsh").exists():
         trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers)
@@ -39,12 +40,12 @@ def train(args: argparse.Namespace) -> tuple[float, int]:
                         rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
                         task_opts=key_values(args.task_opt, "--task-opt"), env_workers=args.env_workers)
         trainer = MetaTrainer(cfg, out)
-    start = time.perf_counter()
+    start, steps0 = time.perf_counter(), trainer.env_steps
     try:
         trainer.train()
     finally:
         trainer.close()
-    return time.perf_counter() - start, trainer.env_steps
+    return time.perf_counter() - start, trainer.env_steps, trainer.env_steps - steps0
 
 
 def analyse(out: Path, episodes: int, seed: int) -> dict:
@@ -156,12 +157,12 @@ def main() -> None:
     if args.groups is None:
         args.groups = 8
     out = Path(args.out)
-    wall = steps = None
+    wall = steps = new = None
     if not args.analyse_only:
-        wall, steps = train(args)
-        print(f"trained {steps} env steps in {wall:.0f} s ({steps / wall:.0f} steps/s)")
+        wall, steps, new = train(args)
+        print(f"trained {new} env steps in {wall:.0f} s ({new / max(wall, 1e-9):.0f} steps/s), {steps} in all")
     summary = report(analyse(out, args.episodes, args.seed), out)
-    summary.update(wall_s=wall, env_steps=steps)
+    summary.update(wall_s=wall, env_steps=steps, env_steps_this_call=new)
     (out / "displacements.json").write_text(json.dumps(summary, indent=2))
 
 

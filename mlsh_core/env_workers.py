@@ -20,6 +20,7 @@ Standard library and numpy only; the workers import the task's module (and so Mu
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import signal
 import time
 import traceback
@@ -36,25 +37,34 @@ class EnvWorkerError(RuntimeError):
     """A worker process failed (its env raised, or the process died)."""
 
 
-SPIN_SECONDS = 0.005  # how long a process polls its pipe before it sleeps on it
+SPIN_SECONDS = 0.005  # how long a process polls its pipe before it sleeps on it, when it has a core of its own
 
 
-def _spin(conn: Connection, seconds: float = SPIN_SECONDS) -> None:
+def _spin(conn: Connection, seconds: float) -> None:
     """Poll ``conn`` for up to ``seconds`` before a blocking read: a vCPU that sleeps and is woken
     thousands of times a second (each step's reply) runs 2x slower on a VM, measured; polling keeps
-    it awake through the trainer's acting, which takes milliseconds, and still sleeps through updates."""
+    it awake through the trainer's acting, which takes milliseconds, and still sleeps through updates.
+    Only with a core per process: otherwise a polling process takes the core that the one it waits
+    for needs."""
     deadline = time.perf_counter() + seconds
-    while not conn.poll() and time.perf_counter() < deadline:
+    while seconds > 0 and not conn.poll() and time.perf_counter() < deadline:
         pass
 
 
-def _serve(conn: Connection) -> None:
+def spin_seconds(num_workers: int) -> float:
+    """``SPIN_SECONDS`` when the workers and the trainer have a core each (of those this process may
+    use), else 0."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return SPIN_SECONDS if num_workers + 1 <= cores else 0.0
+
+
+def _serve(conn: Connection, spin: float = 0.0) -> None:
     """A worker's loop: (command, group, payload) in, (ok, result) out, in order."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle; it closes us
     envs: dict[int, gym.vector.VectorEnv] = {}
     while True:
         try:
-            _spin(conn)
+            _spin(conn, spin)
             cmd, group, payload = conn.recv()
         except (EOFError, OSError):
             break
@@ -92,16 +102,17 @@ class EnvWorkers:
         if not isinstance(num_workers, int) or num_workers < 1:
             raise ValueError(f"env workers must be a positive integer, got {num_workers!r}")
         ctx = mp.get_context(start_method)  # spawn: no copy of the trainer's torch/jax state in the workers
+        spin = spin_seconds(num_workers)
         self._conns: list[Connection] = []
         self._channels: list[_Channel] = []
         self._procs = []
         for i in range(num_workers):
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(child,), name=f"mlsh-env-worker-{i}", daemon=True)
+            proc = ctx.Process(target=_serve, args=(child, spin), name=f"mlsh-env-worker-{i}", daemon=True)
             proc.start()
             child.close()
             self._conns.append(parent)
-            self._channels.append(_Channel(parent))
+            self._channels.append(_Channel(parent, spin))
             self._procs.append(proc)
 
     @property
@@ -146,8 +157,8 @@ class _Channel:
     stepping has posted (or at once, when ``collect`` asks for a group whose actions are queued); the
     reply holds every sent group's result until that group collects it."""
 
-    def __init__(self, conn: Connection) -> None:
-        self.conn = conn
+    def __init__(self, conn: Connection, spin: float = 0.0) -> None:
+        self.conn, self.spin = conn, spin
         self.groups: set[int] = set()  # the groups whose envs live in this worker
         self.queued: dict[int, np.ndarray] = {}
         self.sent: set[int] = set()
@@ -179,14 +190,14 @@ class _Channel:
         if group not in self.results:
             if group not in self.sent:
                 raise EnvWorkerError(f"step_wait for group {group} without a step_async before it")
-            self.results.update(_reply(self.conn, group))
+            self.results.update(_reply(self.conn, group, self.spin))
             self.sent.difference_update(self.results)
         return self.results.pop(group)
 
 
-def _reply(conn: Connection, group: int) -> Any:
+def _reply(conn: Connection, group: int, spin: float = 0.0) -> Any:
     try:
-        _spin(conn)
+        _spin(conn, spin)
         ok, result = conn.recv()
     except (EOFError, OSError) as exc:
         raise EnvWorkerError(f"the env worker of group {group} died") from exc

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mlsh_core.env_workers import EnvWorkerError, EnvWorkers
+from mlsh_core.env_workers import SPIN_SECONDS, EnvWorkerError, EnvWorkers, spin_seconds
 from mlsh_core.trainer import MetaTrainer, RunConfig
 from mlsh_envs.moving_bandits import MovingBanditsTasks
 
@@ -41,6 +41,11 @@ def test_the_trainers_process_keeps_one_slot_of_groups():
         assert workers.make_vec(MovingBanditsTasks(), 2, group=3) is not None
     finally:
         workers.close()
+
+
+def test_processes_poll_their_pipes_only_with_a_core_each():
+    assert spin_seconds(0) == SPIN_SECONDS  # the trainer alone always has a core
+    assert spin_seconds(10**6) == 0.0  # more processes than cores: sleep on the pipe, leave the core
 
 
 def test_groups_of_one_worker_step_together_or_alone():

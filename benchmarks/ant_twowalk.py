@@ -9,10 +9,16 @@ cosine between the sub-policies' mean vectors, and draws them.
     python benchmarks/ant_twowalk.py --total-steps 3000000 --out runs/ant_twowalk-bench
     python benchmarks/ant_twowalk.py --analyse-only --out runs/ant_twowalk-bench   # an existing run
     python benchmarks/ant_twowalk.py --task-opt observe_xy=true ...   # the torso's xy observed
+    python benchmarks/ant_twowalk.py --compare runs/tw-s0 runs/tw-s1 runs/tw-s2 --figure docs/x.png
+
+``--compare`` reads the runs' kept ``displacements.json`` and checks the forced sub-policies against
+the targets: at least ``--min-metres`` per macro step each, and for each goal group (top edge, right
+edge) one sub-policy whose mean direction lies within ``--max-degrees`` of the group's mean goal.
 """
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -135,8 +141,79 @@ def _plot(rows: dict, path: Path) -> None:
     print(f"wrote {path}")
 
 
+def goal_groups() -> dict[str, float]:
+    """Mean direction (degrees) of each edge's goals from the start, from the task set."""
+    from mlsh_envs.ant import AntTwowalkTasks
+
+    goals = np.asarray(AntTwowalkTasks().task_set(), dtype=float)
+    angles = np.degrees(np.arctan2(goals[:, 1], goals[:, 0]))
+    top = goals[:, 1] >= goals[:, 0]
+    return {"top edge": float(angles[top].mean()), "right edge": float(angles[~top].mean())}
+
+
+def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degrees: float) -> None:
+    groups = goal_groups()
+    print("goal groups: " + ", ".join(f"{k} {v:.0f}°" for k, v in groups.items()))
+    print("| run | env steps | sub-policy | length (m per macro step) | angle | falls per episode | cosine | "
+          "distance ok | direction ok |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    panels = []
+    for run in runs:
+        summary = json.loads((run / "displacements.json").read_text())
+        d = summary["forced"]
+        means = {int(k): np.asarray(v) for k, v in d["mean"].items()}
+        angles = {k: float(np.degrees(np.arctan2(m[1], m[0]))) for k, m in means.items()}
+        lengths = {k: float(np.linalg.norm(m)) for k, m in means.items()}
+        # each goal group needs its own sub-policy: the best one-to-one assignment of groups to sub-policies
+        best = min(itertools.permutations(means, len(groups)),
+                   key=lambda ks: max(abs(angles[k] - g) for k, g in zip(ks, groups.values())))
+        direction_ok = all(abs(angles[k] - g) <= max_degrees for k, g in zip(best, groups.values()))
+        distance_ok = all(v >= min_metres for v in lengths.values())
+        cos = next(iter(d["cosine"].values()), float("nan"))
+        for i, k in enumerate(sorted(means)):
+            print(f"| {run.name if i == 0 else ''} | {summary.get('env_steps') if i == 0 else ''} | {k} | "
+                  f"{lengths[k]:.2f} | {angles[k]:.0f}° | {d['falls_per_episode'].get(str(k), float('nan')):.1f} | "
+                  f"{f'{cos:.2f}' if i == 0 else ''} | {('yes' if distance_ok else 'no') if i == 0 else ''} | "
+                  f"{('yes' if direction_ok else 'no') if i == 0 else ''} |")
+        steps = summary.get("env_steps")
+        panels.append((f"{run.name}, {steps / 1e6:g}M steps" if steps else run.name, means))
+    if figure is not None:
+        from mlsh_tools.plots import pyplot
+
+        plt = pyplot()
+        fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.8), squeeze=False)
+        for ax, (name, means) in zip(axes[0], panels):
+            for g, a in groups.items():
+                r = np.radians(a)
+                ax.plot([0, 5 * np.cos(r)], [0, 5 * np.sin(r)], ls=":", color="0.5", lw=1)
+                ax.text(5.1 * np.cos(r), 5.1 * np.sin(r), g, fontsize=7, color="0.4")
+            for k, m in sorted(means.items()):
+                color = render.SUB_COLORS[k % len(render.SUB_COLORS)] / 255.0
+                ax.annotate("", xy=(m[0], m[1]), xytext=(0, 0), arrowprops=dict(arrowstyle="->", color=color, lw=2.5))
+                ax.plot([], [], color=color, lw=2.5, label=f"sub-policy {k}: {np.linalg.norm(m):.1f} m")
+            ax.add_patch(plt.Circle((0, 0), min_metres, fill=False, ls="--", color="0.7", lw=0.8))
+            ax.set_xlim(-1, 6)
+            ax.set_ylim(-1, 6)
+            ax.set_aspect("equal")
+            ax.set_title(name, fontsize=9)
+            ax.set_xlabel("dx per macro step (m)")
+            ax.legend(fontsize=7, loc="lower right")
+        axes[0][0].set_ylabel("dy (m)")
+        fig.suptitle(f"Ant Twowalk: each sub-policy forced, mean torso displacement per macro step "
+                     f"(dashed: {min_metres:g} m)", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(figure, dpi=110)
+        plt.close(fig)
+        print(f"wrote {figure}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--compare", nargs="+", type=Path, default=None, metavar="RUN",
+                   help="only compare these runs' kept displacements.json against the targets")
+    p.add_argument("--figure", type=Path, default=None, help="with --compare: draw the runs side by side")
+    p.add_argument("--min-metres", type=float, default=3.0)
+    p.add_argument("--max-degrees", type=float, default=25.0)
     p.add_argument("--out", default="runs/ant_twowalk-bench")
     p.add_argument("--total-steps", type=int, default=3_000_000)
     p.add_argument("--master", default="ppo-torch")
@@ -154,6 +231,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()
+    if args.compare:
+        compare(args.compare, args.figure, args.min_metres, args.max_degrees)
+        return
     if args.groups is None:
         args.groups = 8
     out = Path(args.out)

@@ -9,11 +9,12 @@ of a worker, or ``None`` for a group that stays in the trainer's process.
 
 Every step of a worker's groups is one message each way: the rollout posts each group's actions
 (``step_async``); once all of a worker's groups are posted they go in one message, so the workers step
-while the trainer steps its own groups, and ``step_wait`` collects. Each message wakes a sleeping
-process, which costs a VM hundreds of µs, so one per group per step (measured: 2x slower MuJoCo steps
-in the workers) is what kept two workers from beating none. Acting, views and updates stay in the
-trainer's process: a group's trajectory is exactly the one its local env would give (same seeds, same
-order of calls), so a run's metrics do not depend on the number of workers.
+while the trainer steps its own groups, and ``step_wait`` collects. On a VM a process that sleeps on
+its pipe and is woken thousands of times a second ran MuJoCo 2x slower (measured), which kept the
+first design (the trainer only acting, a message per group per step) slower than no workers; hence
+few messages, and polling the pipe briefly before sleeping on it (``_spin``). Acting, views and
+updates stay in the trainer's process: a group's trajectory is exactly the one its local env would
+give (same seeds, same order of calls), so a run's metrics do not depend on the number of workers.
 
 Standard library and numpy only; the workers import the task's module (and so MuJoCo) themselves.
 """

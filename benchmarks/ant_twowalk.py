@@ -165,9 +165,10 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
         angles = {k: float(np.degrees(np.arctan2(m[1], m[0]))) for k, m in means.items()}
         lengths = {k: float(np.linalg.norm(m)) for k, m in means.items()}
         # each goal group needs its own sub-policy: the best one-to-one assignment of groups to sub-policies
-        best = min(itertools.permutations(means, len(groups)),
+        best = min(itertools.permutations(means, len(groups)), default=None,
                    key=lambda ks: max(abs(angles[k] - g) for k, g in zip(ks, groups.values())))
-        direction_ok = all(abs(angles[k] - g) <= max_degrees for k, g in zip(best, groups.values()))
+        direction_ok = best is not None and all(abs(angles[k] - g) <= max_degrees
+                                                for k, g in zip(best, groups.values()))
         distance_ok = all(v >= min_metres for v in lengths.values())
         cos = next(iter(d["cosine"].values()), float("nan"))
         for i, k in enumerate(sorted(means)):

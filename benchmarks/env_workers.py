@@ -84,8 +84,7 @@ def main() -> None:
           "| other | Amdahl bound |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        procs = r["workers"] + 1 if r["workers"] else 1  # the trainer's process steps a share of the envs too
-        bound = 1.0 / (s + (1.0 - s) / procs)
+        bound = 1.0 / (s + (1.0 - s) / (r["workers"] + 1))  # the trainer's process steps a share too
         sp = " | ".join(f"{100 * r['split'][k]:.0f}%" for k in (*PARTS, "other"))
         every = ", ".join(f"{x['rate']:.0f}" for x in runs[r["workers"]])
         print(f"| {r['workers']} | {r['rate']:.0f} | {every} | {r['rate'] / base['rate']:.2f}x | {r['joint']:.2f} | "

@@ -211,7 +211,7 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
     """A vector env in a worker process; ``step`` is ``step_async`` then ``step_wait``."""
 
     def __init__(self, channel: _Channel, group: int) -> None:
-        self._channel, self._conn, self._group = channel, channel.conn, group
+        self._channel, self._group = channel, group
         self._waiting = False
         channel.groups.add(group)
 
@@ -225,12 +225,12 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
     def _send(self, cmd: str, payload: Any) -> None:
         try:
             self._channel.drain()  # replies come in order: steps in flight first
-            self._conn.send((cmd, self._group, payload))
+            self._channel.conn.send((cmd, self._group, payload))
         except (BrokenPipeError, OSError) as exc:
             raise EnvWorkerError(f"the env worker of group {self._group} is gone ({exc})") from exc
 
     def _recv(self) -> Any:
-        return _reply(self._conn, self._group)
+        return _reply(self._channel.conn, self._group)
 
     def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
               ) -> tuple[np.ndarray, dict[str, Any]]:
@@ -257,7 +257,7 @@ class RemoteVectorEnv(gym.vector.VectorEnv):
         return self.step_wait()
 
     def close(self, **kwargs: Any) -> None:
-        if self._conn.closed:
+        if self._channel.conn.closed:
             return
         try:
             if self._waiting:

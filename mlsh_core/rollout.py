@@ -250,6 +250,8 @@ class _Batch:
         for job, sl in zip(jobs, self.slices):
             self.obs[sl], _ = job.env.reset(seed=int(job.rng.integers(2**31)), options={"task": job.task})
         self.env_ids = np.concatenate([np.asarray(job.env_ids) for job in jobs])
+        self.remote = tuple(g for g, job in enumerate(jobs) if isinstance(job.env, RemoteVectorEnv))
+        self.step_order = sorted(range(len(jobs)), key=lambda g: g in self.remote)  # this process's groups first
         self.train_rows = np.concatenate([np.full(n, job.train_subs) for job, n in zip(jobs, sizes)])
         self.boot_rows = np.concatenate([np.full(n, job.bootstrap_sub_values) for job, n in zip(jobs, sizes)])
 
@@ -293,14 +295,11 @@ def _step_envs(b: _Batch, t: int) -> None:
     """Step every group's env and record step t; where an episode ended, its successor is the final
     observation (the env has already reset), its return is recorded and its macro clock restarts."""
     final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
-    remote = [isinstance(job.env, RemoteVectorEnv) for job in b.jobs]
-    for job, sl, far in zip(b.jobs, b.slices, remote):  # envs in worker processes start stepping now
-        if far:
-            job.env.step_async(b.actions[sl])
-    order = [i for i, far in enumerate(remote) if not far] + [i for i, far in enumerate(remote) if far]
-    for i in order:  # this process's own envs step while the workers step theirs
+    for i in b.remote:  # envs in worker processes start stepping now
+        b.jobs[i].env.step_async(b.actions[b.slices[i]])
+    for i in b.step_order:  # this process's own envs step while the workers step theirs
         job, sl = b.jobs[i], b.slices[i]
-        if remote[i]:
+        if i in b.remote:
             o, r, te, tr, info = job.env.step_wait()
         else:
             o, r, te, tr, info = job.env.step(b.actions[sl])

@@ -289,7 +289,8 @@ class MetaTrainer:
     def _remote_vec(self, group: int, num_envs: int) -> gym.vector.VectorEnv:
         """Group ``group``'s env in its worker, or here for the groups of this process's own slot."""
         assert self.env_workers is not None
-        return self.env_workers.make_vec(self.tasks, num_envs, group) or self.tasks.make_vec(num_envs)
+        env = self.env_workers.make_vec(self.tasks, num_envs, group)
+        return self.tasks.make_vec(num_envs) if env is None else env
 
     # -- learners ---------------------------------------------------------------------------------
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:

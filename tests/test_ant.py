@@ -108,6 +108,38 @@ def test_progress_toward_the_goal_pays_and_away_costs():
     assert r < -10.0
 
 
+def test_cross_weight_pays_progress_back_toward_the_start_goal_line():
+    goal = [10.0, 2.5]
+    env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0, cross_weight=1.0)
+    plain = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0)
+    u = env.unwrapped
+    rng = np.random.default_rng(0)
+    for e in (env, plain):
+        e.reset(seed=0, options={"task": goal})
+    for _ in range(5):
+        a = rng.uniform(-1, 1, 8)
+        before, cross_before = u.potential(), u.cross_distance()
+        _, r, *_ = env.step(a)
+        _, r_plain, *_ = plain.step(a)  # the same physics: the reward does not act on it
+        x, y = u.agent_xy
+        cross = abs(x * 2.5 - y * 10.0) / math.hypot(10.0, 2.5)
+        assert u.cross_distance() == pytest.approx(cross)
+        assert u.potential() == pytest.approx(u.distance() + cross)
+        assert r == pytest.approx((before - u.potential()) / u.dt + 1.0)  # plus the healthy bonus
+        assert r - r_plain == pytest.approx((cross_before - cross) / u.dt)
+    # Walking 45 degrees off the goal's direction earns nothing with w=1, 0.71 of the speed without.
+    for e in (env, plain):
+        e.reset(seed=0, options={"task": [10.0, 0.0]})
+        place(e, 0.0, 0.0)
+        e.unwrapped._last_distance = e.unwrapped.potential()
+        place(e, 0.5, 0.5)
+    _, r, *_ = env.step(np.zeros(8))
+    _, r_plain, *_ = plain.step(np.zeros(8))
+    assert abs(r - 1.0) < 0.5 < r_plain - 1.0  # 1.0: the healthy bonus
+    with pytest.raises(ValueError, match="cross_weight"):
+        gym.make("mlsh/AntTwowalk-v0", cross_weight=-1.0)
+
+
 def test_twowalk_distance_reward_is_minus_the_distance():
     env = gym.make("mlsh/AntTwowalk-v0", reward="distance")
     for goal in ant.AntTwowalkTasks().task_set():

@@ -155,9 +155,14 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         """The torso's distance to the goal (metres) that the reward is computed from."""
         raise NotImplementedError
 
+    def potential(self) -> float:
+        """What the reward is the progress on (metres): the distance to the goal, unless a task adds
+        a term (Twowalk's ``cross_weight``)."""
+        return self.distance()
+
     def _reward(self, action: np.ndarray) -> float:
-        """Progress toward the goal minus the control cost, or -distance / ``distance_scale``."""
-        d = self.distance()
+        """Progress on the potential minus the control cost, or -potential / ``distance_scale``."""
+        d = self.potential()
         if self.reward_kind == "distance":
             return -d / self.distance_scale
         progress = (self._last_distance - d) / self.dt
@@ -193,7 +198,7 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         self._steps = 0
         self.falls = 0
         self._on_reset()
-        self._last_distance = self.distance()
+        self._last_distance = self.potential()
         return self._get_obs()
 
     def _get_reset_info(self) -> dict[str, Any]:
@@ -260,16 +265,29 @@ class AntTwowalkEnv(AntEnv):
     ``TWOWALK_OFFSETS`` along y = 10 and x = 10). Reward: progress toward the goal in m/s minus the
     control cost (the module's docstring), or with ``reward="distance"`` -distance / ``distance_scale``
     (10 m, the edge distance: about -1 per step at the start, 0 at the goal).
+
+    ``cross_weight=w`` adds w times the torso's distance from the line through the start (the origin)
+    and the goal to the potential, so that the reward also pays w·(progress back toward that line).
+    Heading toward a goal at an angle α then earns (cos α - w·sin α) of the speed instead of cos α:
+    with w=1 a course 45° off earns nothing, where progress alone still pays 0.71. It is the released
+    code's penalty on the position across the goal's axis, written as shaping (a difference of
+    potentials), so that it cannot make ending the episode worth more than walking on. 0 (the default)
+    is the plain progress reward.
     """
 
     xml_file = "twowalk.xml"
 
-    def __init__(self, distance_scale: float = EDGE, **kwargs: Any) -> None:
+    def __init__(self, distance_scale: float = EDGE, cross_weight: float = 0.0, **kwargs: Any) -> None:
         if not distance_scale > 0:
             raise ValueError(f"distance_scale must be > 0, got {distance_scale}")
+        if isinstance(cross_weight, bool) or not isinstance(cross_weight, (int, float)) \
+                or not (math.isfinite(cross_weight) and cross_weight >= 0):
+            raise ValueError(f"cross_weight must be a finite number >= 0, got {cross_weight!r}")
         self.distance_scale = float(distance_scale)
+        self.cross_weight = float(cross_weight)
         super().__init__(**kwargs)
         self._ezpickle_kwargs["distance_scale"] = distance_scale
+        self._ezpickle_kwargs["cross_weight"] = cross_weight
 
     def _setup(self) -> None:
         self._goal_site = self.model.site("goal").id
@@ -291,6 +309,18 @@ class AntTwowalkEnv(AntEnv):
         x, y = self.data.qpos[0:2]
         gx, gy = self.goal_xy
         return math.hypot(x - gx, y - gy)
+
+    def cross_distance(self) -> float:
+        """The torso's distance (metres) from the line through the origin and the goal (0 for a goal
+        at the origin)."""
+        x, y = self.data.qpos[0:2]
+        gx, gy = self.goal_xy
+        norm = math.hypot(gx, gy)
+        return abs(x * gy - y * gx) / norm if norm > 0 else 0.0
+
+    def potential(self) -> float:
+        d = self.distance()
+        return d + self.cross_weight * self.cross_distance() if self.cross_weight else d
 
 
 class AntBanditsEnv(AntTwowalkEnv):

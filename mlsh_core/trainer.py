@@ -325,6 +325,9 @@ class MetaTrainer:
         if due:  # all sub-policies in one update_many call (stacked parameters where the learner has them)
             for (k, _), m in zip(due, update_all([self.subs[k] for k, _ in due], [v for _, v in due])):
                 sub_metrics[k] = m
+        if joint:  # how much of the joint groups' experience each sub-policy got (why one may lag)
+            for k, m in enumerate(sub_metrics):
+                m["active_steps"] = float(sum(len(r.sub_views[k]) for r in joint))
         for r in results:
             _check_finite(r.master_metrics, f"master of group {r.group}", self.master_cls.spec.diagnostics)
         for k, m in enumerate(sub_metrics):

@@ -31,7 +31,12 @@ def test_train_writes_metrics_checkpoint_plot_and_tensorboard(tmp_path):
     assert len(rows) == 6 * 2  # 2400 steps / (2 groups x 200) = 6 iterations, one row per group
     expected = {"iteration", "group", "task", "phase", "env_steps", "episode_return_mean", "master/policy_loss"}
     assert expected <= set(rows[0])
-    assert any(k.startswith("sub0/") for k in rows[-1])
+    assert "sub0/policy_loss" in rows[-1]
+    for it in {int(r["iteration"]) for r in rows}:  # each joint group's step went to one sub-policy
+        group_rows = [r for r in rows if int(r["iteration"]) == it]
+        joint = sum(r["phase"] == "joint" for r in group_rows)
+        steps = [float(group_rows[0][f"sub{k}/active_steps"] or 0) for k in range(2)]
+        assert sum(steps) == 200 * joint
     assert (out / "checkpoint.mlsh").is_file() and (out / "training.png").is_file()
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
 

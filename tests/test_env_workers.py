@@ -25,7 +25,8 @@ def test_workers_give_the_same_run_as_the_local_envs():
                 total_steps=4 * 3 * 200, seed=5, master_opts={"epochs": 1}, sub_opts={"epochs": 1})
     local, local_subs = _rows(RunConfig(**base))
     assert len(local) == 12
-    assert any(k.startswith("sub0/") for r in local for k in r)  # φ was updated: the views travelled too
+    # φ was updated: the views travelled too
+    assert any("sub0/policy_loss" in r and float(r["sub0/active_steps"]) > 0 for r in local)
     for workers in (1, 2):  # 1: groups 0 and 2 in the worker, one message for both; 2: group 2 stays here
         remote, remote_subs = _rows(RunConfig(**base, env_workers=workers))
         assert local == remote

@@ -107,11 +107,13 @@ def rollout_rate(tasks, seconds: float) -> Rate:
     E, T, K, N = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group), d.num_subs, d.macro_duration
     envs = [tasks.make_vec(E) for _ in range(GROUPS)]
     cls = registry.load_learner(LEARNER)
+    # the trainer's contexts (--switch-mode truncate: the core reads no acting values)
     ctx = LearnerContext(role="master", index=0, num_envs=E, macro_duration=N, warmup=d.warmup, joint=d.joint,
-                         rollout_steps=d.rollout_steps)
+                         rollout_steps=d.rollout_steps, act_values=False)
     space = envs[0].single_observation_space
     masters = [cls(space, gym.spaces.Discrete(K), ctx, {}, g) for g in range(GROUPS)]
-    subs = [cls(space, envs[0].single_action_space, dataclasses.replace(ctx, role="sub", index=k), {}, 100 + k)
+    sub_ctx = dataclasses.replace(ctx, role="sub", num_envs=GROUPS * E)
+    subs = [cls(space, envs[0].single_action_space, dataclasses.replace(sub_ctx, index=k), {}, 100 + k)
             for k in range(K)]
     rng = np.random.default_rng(0)
 

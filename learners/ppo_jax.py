@@ -289,21 +289,29 @@ class PPOJax(Learner):
             return out[:, :self._num_outputs], out[:, self._num_outputs]
         return numpy_mlp_forward(self._np_policy, obs), numpy_mlp_forward(self._np_value, obs)[:, 0]
 
+    def _act_forward(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """``forward`` for acting: on the unstacked path without the value when the core does not read
+        it (``context.act_values``); the update recomputes values anyway."""
+        if self._stacked or self.context.act_values:
+            return self.forward(obs)
+        return numpy_mlp_forward(self._np_policy, obs), None
+
     def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).
 
-        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs). The draws
+        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs) (left out as in
+        ``_act_forward``). The draws
         from the learner's numpy Generator are ppo-torch's, so both give the same actions from the
         same parameters and RNG state.
         """
-        head, value = self.forward(self.normalize(obs))
+        head, value = self._act_forward(self.normalize(obs))
         if self._discrete:
             actions = categorical_sample_numpy(head, self._rng)
             if self._action_start:
                 actions += self._action_start
         else:
             actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
-        return actions, {"value": np.asarray(value, dtype=np.float32)}
+        return actions, {} if value is None else {"value": np.asarray(value, dtype=np.float32)}
 
     def log_prob_value(self, obs: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """log π(actions | obs) and V(obs) under the current parameters (raw observations, as ``act`` takes)."""

@@ -135,21 +135,25 @@ class PPOTorch(Learner):
     def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).
 
-        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs).
+        Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs), except on
+        the unstacked path when the core does not read it (``context.act_values``): there the value is
+        a second forward that the update recomputes anyway. (The stacked path keeps it: it costs one
+        wider matmul, and the policy alone would round its head differently in the last bit.)
         """
         x = self.normalize(obs)
         if self._stacked:
             out = numpy_mlp_forward(self._np_stacked, x)
             head, value = out[:, :self._num_outputs], out[:, self._num_outputs]
         else:
-            head, value = numpy_mlp_forward(self._np_policy, x), numpy_mlp_forward(self._np_value, x)[:, 0]
+            head = numpy_mlp_forward(self._np_policy, x)
+            value = numpy_mlp_forward(self._np_value, x)[:, 0] if self.context.act_values else None
         if self._discrete:
             actions = categorical_sample_numpy(head, self._rng)
             if self._action_start:
                 actions += self._action_start
         else:
             actions = diag_gaussian_sample_numpy(head, self._np_std, self._rng).reshape((-1,) + self._action_shape)
-        return actions, {"value": value.astype(np.float32)}
+        return actions, {} if value is None else {"value": value.astype(np.float32)}
 
     # ------------------------------------------------------------------------------------------ update
 

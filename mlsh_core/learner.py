@@ -110,6 +110,9 @@ class LearnerContext:
     joint: int
     rollout_steps: int
     extra: Mapping[str, Any] = field(default_factory=dict)
+    # whether the core reads the "value" extra of ``act`` (only a sub-policy's, with --switch-mode across);
+    # when False a learner may leave it out and save the forward (PPO computes its values at update time)
+    act_values: bool = True
 
 
 class Learner(abc.ABC):

@@ -296,7 +296,8 @@ class MetaTrainer:
     def _context(self, role: str, index: int, num_envs: int) -> LearnerContext:
         c = self.cfg
         return LearnerContext(role=role, index=index, num_envs=num_envs, macro_duration=c.macro_duration,
-                              warmup=c.warmup, joint=c.joint, rollout_steps=c.rollout_steps)
+                              warmup=c.warmup, joint=c.joint, rollout_steps=c.rollout_steps,
+                              act_values=role == "sub" and c.switch_mode == "across")
 
     def make_master(self, group: int, seed: int) -> Learner:
         context = self._context("master", group, self.cfg.envs_per_group)

@@ -73,3 +73,25 @@ def test_protocol_round_trips_and_determinism(name, role, tmp_path):
     np.testing.assert_array_equal(a.act(obs, ids, True)[0], d.act(obs, ids, True)[0])
     for key, value in a.parameters().items():
         np.testing.assert_array_equal(value, d.parameters()[key])
+
+
+@pytest.mark.parametrize("name", [n for n in _loadable() if getattr(n, "values", (n,))[0] in ("ppo-torch", "ppo-jax")])
+def test_ppo_skips_the_acting_value_when_the_core_does_not_read_it(name):
+    """With many rows (the unstacked path) and ``act_values=False``, act leaves the value out: the same
+    actions, and the update, which recomputes its values, gives the same parameters."""
+    cls = registry.load_learner(name)
+    rng = np.random.default_rng(0)
+    learners = []
+    for act_values in (True, False):
+        ctx = LearnerContext(role="sub", index=0, num_envs=64, macro_duration=5, warmup=2, joint=1,
+                             rollout_steps=80, act_values=act_values)
+        learners.append(cls(OBS, CASES["sub"], ctx, {}, 3))
+    obs = rng.uniform(-1, 1, (64, 6)).astype(np.float32)
+    (a, with_value), (b, without) = (lr.act(obs, np.arange(64), True) for lr in learners)
+    np.testing.assert_array_equal(a, b)
+    assert set(with_value) == {"value"} and with_value["value"].shape == (64,) and without == {}
+    view = _view(rng, 80, CASES["sub"])
+    for lr in learners:
+        lr.update(view)
+    p, q = (lr.parameters() for lr in learners)
+    assert p.keys() == q.keys() and all(np.array_equal(p[k], q[k]) for k in p)

@@ -67,6 +67,17 @@ def test_switch_mode_across_needs_declared_values_and_advantages(monkeypatch):
             MetaTrainer(_cfg(sub=name, switch_mode="across"))
 
 
+def test_learners_are_told_whether_the_core_reads_their_acting_value():
+    """Only --switch-mode across reads a sub-policy's "value" extra (GAE over the whole rollout)."""
+    for mode, subs_read in (("truncate", False), ("across", True)):
+        t = MetaTrainer(_cfg(switch_mode=mode))
+        t.step()  # a group makes its master when it starts a task
+        assert [s.context.act_values for s in t.subs] == [subs_read] * len(t.subs)
+        masters = [g.master for g in t.groups if g.master is not None]
+        assert masters and not any(m.context.act_values for m in masters)
+        t.close()
+
+
 def test_env_return_is_computed_only_for_a_learner_that_reads_it(monkeypatch):
     import gymnasium as gym
 

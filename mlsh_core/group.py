@@ -38,6 +38,7 @@ class GroupResult:
     episodes: int
     master_metrics: dict[str, float]
     sub_views: list[View] = field(default_factory=list)  # empty in warmup
+    sub_shares: list[float] = field(default_factory=list)  # the fraction of its env steps each sub-policy ran
 
 
 class Group:
@@ -108,7 +109,9 @@ class Group:
         result = GroupResult(group=self.index, task=self.task, task_count=self.task_count, phase=phase,
                              iteration_in_task=self.iteration_in_task, env_steps=rollout.steps,
                              episode_return_mean=float(np.mean(rets)) if rets else float("nan"), episodes=len(rets),
-                             master_metrics=master_metrics, sub_views=views)
+                             master_metrics=master_metrics, sub_views=views,
+                             sub_shares=(np.bincount(rollout.sub_choice.ravel(), minlength=rollout.num_subs)
+                                         / max(rollout.steps, 1)).tolist())
         self.iteration_in_task += 1
         if self.new_tasks and schedule.task_finished(self.iteration_in_task, self.task_warmup, self.joint):
             self.start_task()

@@ -342,7 +342,8 @@ class MetaTrainer:
         return [{"iteration": self.iteration - 1, "group": r.group, "task": json.dumps(r.task),
                  "task_count": r.task_count, "phase": r.phase, "iteration_in_task": r.iteration_in_task,
                  "env_steps": self.env_steps, "episode_return_mean": r.episode_return_mean, "episodes": r.episodes,
-                 **{f"master/{k}": v for k, v in r.master_metrics.items()}, **subs} for r in results]
+                 **{f"master/{k}": v for k, v in r.master_metrics.items()},
+                 **{f"share/sub{k}": v for k, v in enumerate(r.sub_shares)}, **subs} for r in results]
 
     # -- state ------------------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:

@@ -18,6 +18,7 @@ edge) one sub-policy whose mean direction lies within ``--max-degrees`` of the g
 from __future__ import annotations
 
 import argparse
+import csv
 import itertools
 import json
 import os
@@ -178,6 +179,7 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
                   f"{('yes' if direction_ok else 'no') if i == 0 else ''} |")
         steps = summary.get("env_steps")
         panels.append((f"{run.name}, {steps / 1e6:g}M steps" if steps else run.name, means))
+    shares_table(runs)
     if figure is not None:
         from mlsh_tools.plots import pyplot
 
@@ -206,6 +208,33 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
         fig.savefig(figure, dpi=110)
         plt.close(fig)
         print(f"wrote {figure}")
+
+
+def shares_table(runs: list[Path], last: int = 20) -> None:
+    """Which sub-policy the masters ran on each goal group over the run's last ``last`` iterations
+    (``share/subK`` of metrics.csv), and how much each sub-policy learned from (``subK/active_steps``)."""
+    print(f"\nthe masters' choices over the last {last} iterations (fraction of env steps per goal group), "
+          "and each sub-policy's share of the joint groups' steps it learned from")
+    print("| run | sub-policy | on top-edge tasks | on right-edge tasks | learned from |")
+    print("|---|---|---|---|---|")
+    for run in runs:
+        with open(run / "metrics.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        keys = sorted((k for k in (rows[0] if rows else {}) if k.startswith("share/sub")), key=lambda k: int(k[9:]))
+        if not keys:
+            print(f"| {run.name} | (not logged by this run's code) | | | |")
+            continue
+        end = max(int(r["iteration"]) for r in rows)
+        recent = [r for r in rows if int(r["iteration"]) > end - last and r[keys[0]] != ""]
+        top = [r for r in recent if (lambda g: g[1] >= g[0])(json.loads(r["task"]))]
+        right = [r for r in recent if r not in top]
+        per_iteration = {r["iteration"]: r for r in recent}.values()  # the φ columns repeat on every group row
+        active = np.array([[float(r.get(f"sub{k[9:]}/active_steps") or 0) for k in keys] for r in per_iteration])
+        learned = active.sum(axis=0) / max(active.sum(), 1.0)
+        for i, k in enumerate(keys):
+            def mean(rs: list) -> str:
+                return f"{np.mean([float(r[k]) for r in rs]):.2f}" if rs else "-"
+            print(f"| {run.name if i == 0 else ''} | {k[9:]} | {mean(top)} | {mean(right)} | {learned[i]:.2f} |")
 
 
 def main() -> None:

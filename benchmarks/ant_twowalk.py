@@ -70,6 +70,7 @@ def analyse(out: Path, episodes: int, seed: int) -> dict:
             rows[mode] = {k: v[:, :2] for k, v in moved.items()}
             rows[f"{mode}_falls"] = [(k, int(info.get("falls", 0))) for k, info in infos]
         rows["task"] = group.task
+        rows["env_steps"] = trainer.env_steps
     finally:
         env.close()
         trainer.close()
@@ -271,8 +272,9 @@ def main() -> None:
     if not args.analyse_only:
         wall, steps, new = train(args)
         print(f"trained {new} env steps in {wall:.0f} s ({new / max(wall, 1e-9):.0f} steps/s), {steps} in all")
-    summary = report(analyse(out, args.episodes, args.seed), out)
-    summary.update(wall_s=wall, env_steps=steps, env_steps_this_call=new)
+    rows = analyse(out, args.episodes, args.seed)
+    summary = report(rows, out)
+    summary.update(wall_s=wall, env_steps=rows["env_steps"], env_steps_this_call=new)
     (out / "displacements.json").write_text(json.dumps(summary, indent=2))
 
 

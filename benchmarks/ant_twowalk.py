@@ -39,10 +39,12 @@ from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 def train(args: argparse.Namespace) -> tuple[float, int, int]:
     """(wall seconds, env steps of the run, env steps trained by this call: fewer when it resumed)."""
     out = Path(args.out)
+    changed = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
     if (out / "checkpoint.mlsh").exists():
-        trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers)
+        trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers,
+                                              **changed)
     else:
-        cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed,
+        cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed, **changed,
                         total_steps=args.total_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
                         task_opts=key_values(args.task_opt, "--task-opt"), env_workers=args.env_workers)
@@ -259,6 +261,9 @@ def main() -> None:
                    help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation)")
     p.add_argument("--env-workers", type=int, default=0,
                    help="worker processes stepping a share of the envs beside this one (1 on a 2-core machine)")
+    p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",
+                   help="the share of the masters' choices replaced by a random sub-policy (default: the run's, "
+                        "0.1 for a new one); a resumed run takes the new value from here on")
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()

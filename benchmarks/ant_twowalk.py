@@ -39,7 +39,9 @@ from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 def train(args: argparse.Namespace) -> tuple[float, int, int]:
     """(wall seconds, env steps of the run, env steps trained by this call: fewer when it resumed)."""
     out = Path(args.out)
-    changed = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
+    changed: dict = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
+    if args.master_opt:  # a resumed run's masters of later tasks take these (the current ones keep theirs)
+        changed["master_opts"] = key_values(args.master_opt, "--master-opt")
     if (out / "checkpoint.mlsh").exists():
         trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers,
                                               **changed)
@@ -264,6 +266,8 @@ def main() -> None:
     p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",
                    help="the share of the masters' choices replaced by a random sub-policy (default: the run's, "
                         "0.1 for a new one); a resumed run takes the new value from here on")
+    p.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
+                   help="master learner option, repeatable, e.g. lr=0.03 (also for a resumed run)")
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()

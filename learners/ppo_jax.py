@@ -300,9 +300,8 @@ class PPOJax(Learner):
         """Sample from the policy (also when not training: sub-policies stay stochastic in warmup).
 
         Actions are int64 for Discrete, float32 and unclipped for Box; extras hold V(obs) (left out as in
-        ``_act_forward``). The draws
-        from the learner's numpy Generator are ppo-torch's, so both give the same actions from the
-        same parameters and RNG state.
+        ``_act_forward``). The draws from the learner's numpy Generator are ppo-torch's, so both give
+        the same actions from the same parameters and RNG state.
         """
         head, value = self._act_forward(self.normalize(obs))
         if self._discrete:

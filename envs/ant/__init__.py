@@ -47,8 +47,13 @@ class AntTwowalkTasks(TaskDistribution):
 
     name = "ant_twowalk"
     env_id = "mlsh/AntTwowalk-v0"
+    # The faster master of Moving Bandits (clip 1.0, lr 0.03) also routes Twowalk's goal groups to
+    # different sub-policies, where the paper's (clip 0.2, lr 0.01) ran them in the same proportion on
+    # both (docs/results.md, "Why one sub-policy lags"); --preset paper gives the paper's.
     defaults = TaskDefaults(episode_length=1000, macro_duration=200, num_subs=2, warmup=20, joint=40,
-                            rollout_steps=2000, envs_per_group=2, total_steps=_TOTAL)
+                            rollout_steps=2000, envs_per_group=2, total_steps=_TOTAL,
+                            tuned_opts={("master", "ppo-torch"): {"clip_coef": 1.0, "lr": 0.03},
+                                        ("master", "ppo-jax"): {"clip_coef": 1.0, "lr": 0.03}})
 
     def task_set(self) -> list[list[float]]:
         return ([[o, _EDGE] for o in _TWOWALK_OFFSETS] + [[_EDGE, o] for o in _TWOWALK_OFFSETS])

@@ -272,7 +272,8 @@ class AntTwowalkEnv(AntEnv):
     with w=1 a course 45° off earns nothing, where progress alone still pays 0.71. It is the released
     code's penalty on the position across the goal's axis, written as shaping (a difference of
     potentials), so that it cannot make ending the episode worth more than walking on. 0 (the default)
-    is the plain progress reward.
+    is the plain progress reward: with w=1 two runs from scratch were no more split at 2M steps, since
+    the masters, not the reward, kept the sub-policies from specialising (docs/results.md).
     """
 
     xml_file = "twowalk.xml"

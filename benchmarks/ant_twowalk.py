@@ -40,7 +40,7 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     """(wall seconds, env steps of the run, env steps trained by this call: fewer when it resumed)."""
     out = Path(args.out)
     changed: dict = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
-    if args.master_opt:  # a resumed run's masters of later tasks take these (the current ones keep theirs)
+    if args.master_opt:  # a resumed run's masters take these at once (a learner's lr and clip are its config's)
         changed["master_opts"] = key_values(args.master_opt, "--master-opt")
     if (out / "checkpoint.mlsh").exists():
         trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers,
@@ -231,15 +231,16 @@ def shares_table(runs: list[Path], last: int = 20) -> None:
             continue
         end = max(int(r["iteration"]) for r in rows)
         recent = [r for r in rows if int(r["iteration"]) > end - last and r[keys[0]] != ""]
-        top = [r for r in recent if (lambda g: g[1] >= g[0])(json.loads(r["task"]))]
-        right = [r for r in recent if r not in top]
+        on_top = [goal[1] >= goal[0] for goal in (json.loads(r["task"]) for r in recent)]  # a task: the goal [x, y]
         per_iteration = {r["iteration"]: r for r in recent}.values()  # the φ columns repeat on every group row
         active = np.array([[float(r.get(f"sub{k[9:]}/active_steps") or 0) for k in keys] for r in per_iteration])
         learned = active.sum(axis=0) / max(active.sum(), 1.0)
         for i, k in enumerate(keys):
-            def mean(rs: list) -> str:
-                return f"{np.mean([float(r[k]) for r in rs]):.2f}" if rs else "-"
-            print(f"| {run.name if i == 0 else ''} | {k[9:]} | {mean(top)} | {mean(right)} | {learned[i]:.2f} |")
+            means = []
+            for edge in (True, False):
+                values = [float(r[k]) for r, top in zip(recent, on_top) if top == edge]
+                means.append(f"{np.mean(values):.2f}" if values else "-")
+            print(f"| {run.name if i == 0 else ''} | {k[9:]} | {means[0]} | {means[1]} | {learned[i]:.2f} |")
 
 
 def main() -> None:

@@ -39,8 +39,8 @@ def test_train_writes_metrics_checkpoint_plot_and_tensorboard(tmp_path):
         assert sum(steps) == 200 * joint
         for r in group_rows:  # and the group's shares of its 200 steps
             assert sum(float(r[f"share/sub{k}"]) for k in range(2)) == pytest.approx(1.0)
-        assert sum(float(r[f"share/sub{k}"]) * 200 for r in group_rows if r["phase"] == "joint"
-                   for k in range(1)) == pytest.approx(steps[0])
+        joint_steps_of_sub0 = sum(float(r["share/sub0"]) * 200 for r in group_rows if r["phase"] == "joint")
+        assert joint_steps_of_sub0 == pytest.approx(steps[0])
     assert (out / "checkpoint.mlsh").is_file() and (out / "training.png").is_file()
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
 

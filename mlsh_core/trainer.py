@@ -71,16 +71,21 @@ class RunConfig:
     master_opts: dict[str, Any] = field(default_factory=dict)
     sub_opts: dict[str, Any] = field(default_factory=dict)
     task_opts: dict[str, Any] = field(default_factory=dict)
+    # True once the preset's learner options are merged into master_opts/sub_opts (every saved config):
+    # a resumed run keeps its own options, not the tuned options of a later version of its task
+    opts_resolved: bool = False
 
     def resolved(self, tasks: TaskDistribution) -> "RunConfig":
         """Fill in the preset's settings of the task where none is given, and check every setting;
         ValueError names the bad one. Learner options given win over the preset's."""
         d = tasks.defaults
         preset = preset_settings(d, self.preset)
+        tuned = not self.opts_resolved
         cfg = dataclasses.replace(
             self, **{name: preset[name] if getattr(self, name) is None else getattr(self, name) for name in preset},
-            master_opts={**preset_opts(d, self.preset, "master", self.master), **self.master_opts},
-            sub_opts={**preset_opts(d, self.preset, "sub", self.sub), **self.sub_opts})
+            master_opts={**(preset_opts(d, self.preset, "master", self.master) if tuned else {}), **self.master_opts},
+            sub_opts={**(preset_opts(d, self.preset, "sub", self.sub) if tuned else {}), **self.sub_opts},
+            opts_resolved=True)
         for name in ("num_subs", "macro_duration", "joint", "rollout_steps", "groups",
                      "envs_per_group", "total_steps", "checkpoint_every"):
             value = getattr(cfg, name)
@@ -389,6 +394,7 @@ class MetaTrainer:
             raise bad("has no config")
         # a checkpoint from before presets took the paper's settings; its config has them filled in
         config.setdefault("preset", "paper")
+        config.setdefault("opts_resolved", True)  # a saved config's learner options are complete
         try:
             cfg = RunConfig(**{**config, **overrides})
         except TypeError as exc:

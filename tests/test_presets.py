@@ -48,3 +48,26 @@ def test_presets_are_idempotent_and_bad_names_are_refused():
     d = registry.load_task("moving_bandits")().defaults
     assert preset_settings(d, "paper")["warmup"] == 9 and preset_opts(d, "paper", "master", "ppo-torch") == {}
     assert "W=2" in describe_presets(d) and "paper: W=9" in describe_presets(d)
+
+
+
+@pytest.mark.torch
+def test_a_saved_config_keeps_its_learner_options_when_the_tuned_ones_change(tmp_path):
+    """A checkpoint's config is resolved: resuming it does not merge in tuned options that a later version
+    of its task added (a Twowalk run from before its tuned master resumes with the paper's master)."""
+    pytest.importorskip("torch")
+    from mlsh_core import checkpoint
+    from mlsh_core.trainer import CHECKPOINT_NAME, MetaTrainer
+
+    t = MetaTrainer(RunConfig(task="moving_bandits", groups=1, envs_per_group=2, rollout_steps=20), tmp_path)
+    assert t.cfg.opts_resolved and t.cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03}
+    t.save()
+    t.close()
+    path = tmp_path / CHECKPOINT_NAME
+    state = checkpoint.load(path)
+    state["config"]["master_opts"] = {}  # as saved by a version whose task had no tuned master
+    del state["config"]["opts_resolved"]  # ... and from before the field existed
+    checkpoint.save(path, state)
+    resumed = MetaTrainer.from_checkpoint(tmp_path)
+    assert resumed.cfg.master_opts == {} and resumed.make_master(0, 0).config["lr"] == 0.01
+    resumed.close()

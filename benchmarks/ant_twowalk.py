@@ -215,6 +215,9 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
         print(f"wrote {figure}")
 
 
+SHARE = "share/sub"  # metrics.csv's share/subK columns
+
+
 def shares_table(runs: list[Path], last: int = 20) -> None:
     """Which sub-policy the masters ran on each goal group over the run's last ``last`` iterations
     (``share/subK`` of metrics.csv), and how much each sub-policy learned from (``subK/active_steps``)."""
@@ -225,22 +228,22 @@ def shares_table(runs: list[Path], last: int = 20) -> None:
     for run in runs:
         with open(run / "metrics.csv", newline="") as f:
             rows = list(csv.DictReader(f))
-        keys = sorted((k for k in (rows[0] if rows else {}) if k.startswith("share/sub")), key=lambda k: int(k[9:]))
-        if not keys:
+        subs = sorted(int(k[len(SHARE):]) for k in (rows[0] if rows else {}) if k.startswith(SHARE))
+        if not subs:
             print(f"| {run.name} | (not logged by this run's code) | | | |")
             continue
         end = max(int(r["iteration"]) for r in rows)
-        recent = [r for r in rows if int(r["iteration"]) > end - last and r[keys[0]] != ""]
+        recent = [r for r in rows if int(r["iteration"]) > end - last and r[f"{SHARE}{subs[0]}"] != ""]
         on_top = [goal[1] >= goal[0] for goal in (json.loads(r["task"]) for r in recent)]  # a task: the goal [x, y]
         per_iteration = {r["iteration"]: r for r in recent}.values()  # the φ columns repeat on every group row
-        active = np.array([[float(r.get(f"sub{k[9:]}/active_steps") or 0) for k in keys] for r in per_iteration])
+        active = np.array([[float(r.get(f"sub{k}/active_steps") or 0) for k in subs] for r in per_iteration])
         learned = active.sum(axis=0) / max(active.sum(), 1.0)
-        for i, k in enumerate(keys):
+        for i, k in enumerate(subs):
             means = []
             for edge in (True, False):
-                values = [float(r[k]) for r, top in zip(recent, on_top) if top == edge]
+                values = [float(r[f"{SHARE}{k}"]) for r, top in zip(recent, on_top) if top == edge]
                 means.append(f"{np.mean(values):.2f}" if values else "-")
-            print(f"| {run.name if i == 0 else ''} | {k[9:]} | {means[0]} | {means[1]} | {learned[i]:.2f} |")
+            print(f"| {run.name if i == 0 else ''} | {k} | {means[0]} | {means[1]} | {learned[i]:.2f} |")
 
 
 def main() -> None:

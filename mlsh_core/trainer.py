@@ -80,12 +80,13 @@ class RunConfig:
         ValueError names the bad one. Learner options given win over the preset's."""
         d = tasks.defaults
         preset = preset_settings(d, self.preset)
-        tuned = not self.opts_resolved
+        master_opts, sub_opts = self.master_opts, self.sub_opts
+        if not self.opts_resolved:
+            master_opts = {**preset_opts(d, self.preset, "master", self.master), **master_opts}
+            sub_opts = {**preset_opts(d, self.preset, "sub", self.sub), **sub_opts}
         cfg = dataclasses.replace(
             self, **{name: preset[name] if getattr(self, name) is None else getattr(self, name) for name in preset},
-            master_opts={**(preset_opts(d, self.preset, "master", self.master) if tuned else {}), **self.master_opts},
-            sub_opts={**(preset_opts(d, self.preset, "sub", self.sub) if tuned else {}), **self.sub_opts},
-            opts_resolved=True)
+            master_opts=master_opts, sub_opts=sub_opts, opts_resolved=True)
         for name in ("num_subs", "macro_duration", "joint", "rollout_steps", "groups",
                      "envs_per_group", "total_steps", "checkpoint_every"):
             value = getattr(cfg, name)

@@ -50,7 +50,6 @@ def test_presets_are_idempotent_and_bad_names_are_refused():
     assert "W=2" in describe_presets(d) and "paper: W=9" in describe_presets(d)
 
 
-
 @pytest.mark.torch
 def test_a_saved_config_keeps_its_learner_options_when_the_tuned_ones_change(tmp_path):
     """A checkpoint's config is resolved: resuming it does not merge in tuned options that a later version

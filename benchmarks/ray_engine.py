@@ -45,6 +45,8 @@ import numpy as np  # noqa: E402
 
 from mlsh_core import checkpoint  # noqa: E402
 from mlsh_core.engines import make_trainer  # noqa: E402
+from mlsh_core.group import finish_iterations  # noqa: E402
+from mlsh_core.rollout import collect_rollouts  # noqa: E402
 from mlsh_core.trainer import CHECKPOINT_NAME, MetaTrainer, RunConfig  # noqa: E402
 
 PAPER_CORES = 120
@@ -113,11 +115,9 @@ def group_alone(cfg: dict, iterations: int, state: dict | None = None) -> dict:
         upd = []
         for _ in range(iterations):
             jobs = [x.begin_iteration() for x in trainer.groups]
-            from mlsh_core.rollout import collect_rollouts
-
             rollouts = collect_rollouts(jobs, trainer.subs, steps=trainer.vector_steps,
                                         macro_duration=trainer.cfg.macro_duration)
-            results = [x.finish_iteration(r) for x, r in zip(trainer.groups, rollouts)]
+            results = finish_iterations(trainer.groups, rollouts)
             n = sum(len(v) for r in results for v in r.sub_views)
             t = time.perf_counter()
             trainer._update_subs(results)

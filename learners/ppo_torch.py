@@ -253,13 +253,20 @@ class PPOTorch(Learner):
 
         L learners of ~30 minibatch steps each cost L x 30 torch steps of ~1 ms of per-op overhead in the
         loop; stacked, each op runs once for all learners (batched matmuls on (L, rows, features)). The
-        trainer calls it for the K sub-policies of an iteration.
+        trainer calls it for the K sub-policies of an iteration and for the masters of all groups.
         Each learner keeps its own parameters, Adam moments and step count (one fused Adam kernel over
         the learners' rows), statistics and minibatch generator; views of different sizes are padded
         and masked (masked means, no-op steps after a shorter plan). The result is each learner's
         ``update`` to float32 rounding (tests/test_ppo_torch.py). A learner whose loss becomes non-finite
         stops there (its earlier steps applied) while the others finish; then the error is raised.
-        Learners of different architectures or hyperparameters, and empty views, take the loop.
+        Learners of different architectures or hyperparameters take the loop; an empty view changes
+        nothing.
+
+        Masters are stacked only with masters whose minibatch plan has the same shape, and a master
+        alone beside a copy of itself (whose results are dropped): padding and a one-slice stack both
+        round differently, and a master's numbers must not depend on which other groups' masters share
+        its process (the Ray engine's workers each update their own). Same-shape stacks give each
+        learner the same bits whatever else is in them (tests/test_ppo_torch.py).
         """
         learners, out = list(learners), [{} for _ in views]
         todo = [i for i, v in enumerate(views) if len(v)]
@@ -267,14 +274,53 @@ class PPOTorch(Learner):
         def key(lr: "PPOTorch") -> tuple:
             return (lr._hp, lr._discrete, lr.config["lr"], lr.config["adam_eps"], lr.config["epochs"],
                     tuple(tuple(p.shape) for p in lr._params))
-        if len(todo) < 2 or len({key(learners[i]) for i in todo}) > 1:
+        if not todo or len({key(learners[i]) for i in todo}) > 1:
             return [lr.update(v) for lr, v in zip(learners, views)]
-        group = [learners[i] for i in todo]
+        # checks, statistics, old policy; then each learner's minibatch plan from its own generator
+        prepared = {i: learners[i]._prepare(views[i]) for i in todo}
+        plans = {i: learners[i]._plan(len(views[i])) for i in todo}
+        if learners[todo[0]].context.role == "master":
+            stacks: dict[tuple, list[int]] = {}
+            for i in todo:
+                stacks.setdefault(plans[i][1].shape, []).append(i)
+            parts = [idx * 2 if len(idx) == 1 else idx for idx in stacks.values()]
+        else:
+            parts = [todo]
+        failure: tuple["PPOTorch", list[float]] | None = None
+        for idx in parts:
+            metrics, failed = cls._update_stacked([learners[i] for i in idx], [prepared[i] for i in idx],
+                                                  [plans[i] for i in idx])
+            for i, m in zip(idx, metrics):
+                out[i] = m
+            failure = failure or failed
+        if failure is not None:
+            lr, losses = failure
+            raise ppo_common.loss_error("ppo-torch", lr.context, lr.config, *losses)
+        return out
+
+    def _plan(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """This learner's epochs of minibatches over n rows: (steps, size) row indices and their 0/1 mask."""
+        bounds = ppo_common.minibatch_bounds(self.config, n)
+        cuts = np.diff(bounds)
+        which = np.repeat(np.arange(len(cuts)), cuts)
+        position = np.arange(n) - np.repeat(bounds[:-1], cuts)
+        perms = self._epoch_permutations(n)
+        m = len(cuts)
+        rows = np.zeros((len(perms) * m, int(cuts.max())), np.int64)
+        mask = np.zeros(rows.shape, np.float32)
+        for e, perm in enumerate(perms):
+            rows[e * m + which, position] = perm.numpy()
+            mask[e * m + which, position] = 1.0
+        return rows, mask
+
+    @classmethod
+    def _update_stacked(cls, group: list["PPOTorch"], prepared: list[tuple], plans: list[tuple[np.ndarray, np.ndarray]]
+                        ) -> tuple[list[dict[str, float]], tuple["PPOTorch", list[float]] | None]:
+        """The stacked update of ``update_many`` on these learners (one may appear twice: its second copy's
+        results are dropped): each learner's metrics ({} for one that failed), and the first failure."""
         first, L = group[0], len(group)
         hp = first._hp
-        prepared = [lr._prepare(views[i]) for lr, i in zip(group, todo)]  # checks, statistics, old policy
-        sizes = [len(views[i]) for i in todo]
-        width = max(sizes)
+        width = max(p[0].shape[0] for p in prepared)
 
         def stack_rows(tensors: list[torch.Tensor]) -> torch.Tensor:
             out_t = tensors[0].new_zeros((L, width) + tuple(tensors[0].shape[1:]))
@@ -282,23 +328,13 @@ class PPOTorch(Learner):
                 out_t[j, :t.shape[0]] = t
             return out_t
         obs, actions, per_row = (stack_rows([p[c] for p in prepared]) for c in range(3))
-
-        # each learner's minibatch plan from its own generator: (L, steps, size) row indices and masks
-        plans = []
-        for lr, n in zip(group, sizes):
-            bounds = ppo_common.minibatch_bounds(lr.config, n)
-            cuts = np.diff(bounds)
-            which = np.repeat(np.arange(len(cuts)), cuts)
-            position = np.arange(n) - np.repeat(bounds[:-1], cuts)
-            plans.append((lr._epoch_permutations(n), which, position, len(cuts), int(cuts.max())))
-        steps = max(len(perms) * m for perms, _, _, m, _ in plans)
-        size = max(c for *_, c in plans)
+        steps = max(r.shape[0] for r, _ in plans)
+        size = max(r.shape[1] for r, _ in plans)
         rows = np.zeros((L, steps, size), np.int64)
         mask = np.zeros((L, steps, size), np.float32)
-        for j, (perms, which, position, m, _) in enumerate(plans):
-            for e, perm in enumerate(perms):
-                rows[j, e * m + which, position] = perm.numpy()
-                mask[j, e * m + which, position] = 1.0
+        for j, (r, m_) in enumerate(plans):
+            rows[j, :r.shape[0], :r.shape[1]] = r
+            mask[j, :r.shape[0], :r.shape[1]] = m_
         rows_t, mask_t = torch.from_numpy(rows), torch.from_numpy(mask)
         counts = mask.sum(axis=2)  # (L, steps): 0 for a padding step
         valid = counts > 0
@@ -328,7 +364,7 @@ class PPOTorch(Learner):
 
         arange = torch.arange(L).unsqueeze(1)
         failed = [False] * L
-        failure: tuple[int, list[float]] | None = None
+        failure: tuple[PPOTorch, list[float]] | None = None
         record = torch.zeros((steps, 6, L))  # policy, value, entropy, kl sum, clipped rows, count
         for s in range(steps):
             active = [j for j in range(L) if valid[j, s] and not failed[j]]
@@ -368,7 +404,7 @@ class PPOTorch(Learner):
                     failed[j] = True
                     active.remove(j)
                     if failure is None:
-                        failure = (j, [loss[j].item(), policy_loss[j].item(), value_loss[j].item()])
+                        failure = (group[j], [loss[j].item(), policy_loss[j].item(), value_loss[j].item()])
             if not active:
                 continue
             flat.grad = None
@@ -397,19 +433,20 @@ class PPOTorch(Learner):
 
         def unflat(row: np.ndarray) -> dict[str, np.ndarray]:
             return {k: row[a:b].reshape(sh).copy() for k, a, b, sh in zip(names, offsets[:-1], offsets[1:], shapes)}
-        for j, (lr, i) in enumerate(zip(group, todo)):
+        out: list[dict[str, float]] = []
+        for j, lr in enumerate(group):
+            if any(lr is x for x in group[:j]):  # a lone master's copy: its results are dropped
+                continue
             lr.load_parameters(unflat(flat_np[j]))
             lr._load_adam_state(ppo_common.adam_state(int(step_counts[j].item()), unflat(avg_np[j]), unflat(sq_np[j])))
             if failed[j]:
+                out.append({})
                 continue
             pl, vl, ent, kl, clip_rows, n_rows = stats[valid[j], :, j].T
             values, returns = prepared[j][3], prepared[j][4]
-            out[i] = ppo_common.diagnostics(pl.mean(), vl.mean(), ent.mean(), kl.sum() / n_rows.sum(),
-                                            clip_rows.sum() / n_rows.sum(), returns, values)
-        if failure is not None:
-            j, losses = failure
-            raise ppo_common.loss_error("ppo-torch", group[j].context, group[j].config, *losses)
-        return out
+            out.append(ppo_common.diagnostics(pl.mean(), vl.mean(), ent.mean(), kl.sum() / n_rows.sum(),
+                                              clip_rows.sum() / n_rows.sum(), returns, values))
+        return out, failure
 
     def _epoch_permutations(self, n: int) -> list[torch.Tensor]:
         """Each epoch's row order (a seam: tests/test_ppo_jax.py gives both backends the same orders)."""

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mlsh_core.group import Group
+from mlsh_core.group import Group, finish_iterations
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import TaskDistribution, check_same_spaces
 from mlsh_core.trainer import MetaTrainer
@@ -80,7 +80,7 @@ def evaluate(trainer: MetaTrainer, num_tasks: int = EVAL_TASKS, iterations: int 
         for it in range(iterations):  # all tasks in lockstep, φ frozen (every group stays in warmup)
             rollouts = collect_rollouts([g.begin_iteration() for g in groups], trainer.subs, steps=groups[0].steps,
                                         macro_duration=cfg.macro_duration)
-            curves[:, it] = [g.finish_iteration(r).episode_return_mean for g, r in zip(groups, rollouts)]
+            curves[:, it] = [r.episode_return_mean for r in finish_iterations(groups, rollouts)]
     finally:
         for g in groups:
             g.close()

@@ -1,10 +1,10 @@
 """One group: a task, its vector env, its master. The unit of work a later layer can run elsewhere.
 
 A group's iteration is ``begin_iteration`` (what its rollout needs), the rollout (run by the trainer
-for all its groups in lockstep, or alone by ``run_iteration``), then ``finish_iteration``: update θ
-from the master view and hand back the sub-policy views (used by the shared φ only in the joint
-phase). Everything a group needs between iterations is in ``state()``, so it can be checkpointed,
-resumed, or shipped to a worker.
+for all its groups in lockstep, or alone by ``run_iteration``), then ``finish_iterations`` (of all
+groups at once): update θ from the master view and hand back the sub-policy views (used by the
+shared φ only in the joint phase). Everything a group needs between iterations is in ``state()``,
+so it can be checkpointed, resumed, or shipped to a worker.
 
 A group also owns one acting stream per sub-policy (``sub_rngs``): the shared sub-policies draw
 this group's actions from it (see ``mlsh_core.rollout``), so its iteration is the same whichever
@@ -18,7 +18,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mlsh_core import schedule
-from mlsh_core.learner import Learner
+from mlsh_core.learner import Learner, update_all
 from mlsh_core.rollout import Rollout, RolloutJob, collect_rollouts
 from mlsh_core.tasks import Task, TaskDistribution
 from mlsh_core.views import View, master_view, sub_policy_views
@@ -92,16 +92,12 @@ class Group:
                           stream_seed=self.stream_seed)
 
     def finish_iteration(self, rollout: Rollout) -> GroupResult:
-        """Update θ from the master view, cut the sub-policy views (joint phase), move the schedule on.
+        """Update θ from the master view, cut the sub-policy views (joint phase), move the schedule on
+        (``finish_iterations`` of this group alone)."""
+        return finish_iterations([self], [rollout])[0]
 
-        Each group's master is updated alone, not stacked with the others' (``update_many``): a stacked
-        update equals the loop only to float32 rounding, and a run's numbers would then depend on which
-        groups share a process, which the Ray engine's workers change.
-        """
-        if not np.all(np.isfinite(rollout.rewards)):
-            raise FloatingPointError(f"group {self.index}: the environment returned a non-finite reward "
-                                     f"on task {self.task!r}")
-        master_metrics = self.master.update(master_view(rollout))
+    def _finish(self, rollout: Rollout, master_metrics: dict[str, float]) -> GroupResult:
+        """The rest of ``finish_iteration`` once θ is updated."""
         phase = self.phase
         views = (sub_policy_views(rollout, self.switch_mode, self.gamma, self.lam, env_return=self.sub_env_return)
                  if phase == schedule.JOINT else [])
@@ -154,6 +150,22 @@ class Group:
 
     def close(self) -> None:
         self.env.close()
+
+
+def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout]) -> list[GroupResult]:
+    """``finish_iteration`` of several groups, their masters updated in one ``update_all`` call.
+
+    A learner class's ``update_many`` may stack the masters (ppo-torch does). That is only allowed to
+    change a run's numbers if each master's result does not depend on which others share its call,
+    since the Ray engine's workers each update their own groups' masters: ppo-torch's stacked step
+    computes each learner's slice alone (tests/test_ppo_torch.py checks it bit for bit).
+    """
+    for g, r in zip(groups, rollouts):
+        if not np.all(np.isfinite(r.rewards)):
+            raise FloatingPointError(f"group {g.index}: the environment returned a non-finite reward "
+                                     f"on task {g.task!r}")
+    metrics = update_all([g.master for g in groups], [master_view(r) for r in rollouts])
+    return [g._finish(r, m) for g, r, m in zip(groups, rollouts, metrics)]
 
 
 def tasks_needed(state: dict[str, Any], warmup: int, joint: int, new_tasks: bool = True) -> tuple[bool, bool]:

@@ -168,9 +168,12 @@ class Learner(abc.ABC):
         """``learners[i].update(views[i])`` for every i (distinct learners of this class), in one call.
 
         The trainer updates all sub-policies of an iteration with one call (on the driver, whatever the
-        engine). A learner may override it to update them together (stacked parameters); each keeps its
-        own parameters, optimizer state and RNG, and the results must be the loop's (to float32
-        rounding). The default is the loop.
+        engine), and the masters of all groups in a process with another (each Ray worker calls it
+        for its own groups). A learner may override it to update them together (stacked parameters);
+        each keeps its own parameters, optimizer state and RNG, and the results must be the loop's (to
+        float32 rounding). For the masters, each learner's result must also not depend on which others
+        share the call, or a run's numbers would depend on how groups are spread over processes. The
+        default is the loop.
         """
         return [learner.update(view) for learner, view in zip(learners, views)]
 

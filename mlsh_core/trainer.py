@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from mlsh_core import checkpoint, registry, rundir, schedule
-from mlsh_core.group import Group, GroupResult
+from mlsh_core.group import Group, GroupResult, finish_iterations
 from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode, update_all
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value, truncate_events
 from mlsh_core.rollout import collect_rollouts
@@ -319,7 +319,7 @@ class MetaTrainer:
         """One meta-iteration: every group's rollout and master update, then one φ update."""
         jobs = [g.begin_iteration() for g in self.groups]
         rollouts = collect_rollouts(jobs, self.subs, steps=self.groups[0].steps, macro_duration=self.cfg.macro_duration)
-        results = [g.finish_iteration(r) for g, r in zip(self.groups, rollouts)]
+        results = finish_iterations(self.groups, rollouts)
         return results, self._update_subs(results)
 
     def _update_subs(self, results: list[GroupResult]) -> list[dict[str, float]]:

@@ -593,3 +593,31 @@ def test_update_many_equals_the_loop(role: str, space: gym.Space, config: dict) 
     metrics = PPOTorch.update_many(batched, [views[0], empty, views[2]])
     assert metrics[1] == {} and metrics[0] and metrics[2]
     assert_same_arrays(batched[1].parameters(), before)
+
+
+@pytest.mark.parametrize("space", [gym.spaces.Discrete(2), gym.spaces.Discrete(5)], ids=["2-subs", "5-subs"])
+def test_stacked_masters_do_not_depend_on_who_shares_the_call(space: gym.Space) -> None:
+    """Masters updated all in one call, each alone, or split in two calls (as the Ray engine's workers split
+    the groups) end with the same bits: parameters, Adam state, RNG streams and metrics. Views of
+    different lengths make stacks of different plan shapes, and lone masters."""
+    sizes = (120, 120, 37, 120, 250, 1, 120, 64)
+
+    def run(parts: list[list[int]]) -> tuple[list[dict], list[dict]]:
+        masters = [make("master", space, {"epochs": 3}, seed=s) for s in range(len(sizes))]
+        views = [random_view(m, n, seed=s) for s, (m, n) in enumerate(zip(masters, sizes))]
+        metrics: dict[int, dict] = {}
+        for _ in range(2):
+            for part in parts:
+                metrics.update(zip(part, PPOTorch.update_many([masters[i] for i in part], [views[i] for i in part])))
+        return [m.state() for m in masters], [metrics[i] for i in range(len(sizes))]
+
+    whole_states, whole_metrics = run([list(range(8))])
+    for parts in ([[i] for i in range(8)], [[0, 2, 4, 6], [1, 3, 5, 7]], [[7, 1, 0], [2, 3, 4, 5, 6]]):
+        states, metrics = run(parts)
+        np.testing.assert_equal(metrics, whole_metrics)  # exact; a NaN explained variance equals a NaN
+        for a, b in zip(states, whole_states):
+            assert_same_arrays(a["parameters"], b["parameters"])
+            assert_same_arrays(a["optimizer"]["exp_avg"], b["optimizer"]["exp_avg"])
+            assert_same_arrays(a["optimizer"]["exp_avg_sq"], b["optimizer"]["exp_avg_sq"])
+            assert a["optimizer"]["step"] == b["optimizer"]["step"] and a["numpy_rng"] == b["numpy_rng"]
+            np.testing.assert_array_equal(a["torch_rng"], b["torch_rng"])

@@ -233,13 +233,19 @@ def test_a_bug_keeps_its_traceback(run, monkeypatch):
 
 # ---- 6. a NaN diagnostic does not stop a run ------------------------------------------------------------------
 
-def test_a_nan_explained_variance_does_not_stop_the_run_but_a_nan_loss_does(tmp_path, monkeypatch, capsys):
+def poison_metrics(monkeypatch, key: str, value: float) -> None:
+    """Every ppo-torch update (masters and sub-policies alike go through update_many) reports key = value."""
     from mlsh_learners.ppo_torch import PPOTorch
 
-    update = PPOTorch.update
-    monkeypatch.setattr(PPOTorch, "update", lambda self, view: {**update(self, view), "explained_variance": math.nan})
+    many = PPOTorch.update_many.__func__
+    monkeypatch.setattr(PPOTorch, "update_many", classmethod(
+        lambda cls, learners, views: [{**m, key: value} if m else m for m in many(cls, learners, views)]))
+
+
+def test_a_nan_explained_variance_does_not_stop_the_run_but_a_nan_loss_does(tmp_path, monkeypatch, capsys):
+    poison_metrics(monkeypatch, "explained_variance", math.nan)
     assert main([*TINY, "--total-steps", "160", "--out", str(tmp_path / "a")]) == 0
-    monkeypatch.setattr(PPOTorch, "update", lambda self, view: {**update(self, view), "value_loss": math.nan})
+    poison_metrics(monkeypatch, "value_loss", math.nan)
     assert main([*TINY, "--total-steps", "160", "--out", str(tmp_path / "b")]) == 1
     err = capsys.readouterr().err
     # 9. the message says what is true: no checkpoint exists yet
@@ -247,10 +253,7 @@ def test_a_nan_explained_variance_does_not_stop_the_run_but_a_nan_loss_does(tmp_
 
 
 def test_the_non_finite_message_names_the_checkpoint_kept(run, monkeypatch, capsys):
-    from mlsh_learners.ppo_torch import PPOTorch
-
-    update = PPOTorch.update
-    monkeypatch.setattr(PPOTorch, "update", lambda self, view: {**update(self, view), "policy_loss": math.inf})
+    poison_metrics(monkeypatch, "policy_loss", math.inf)
     assert main(["--resume", str(run), "--total-steps", str(2 * STEPS)]) == 1
     assert f"the checkpoint of iteration 4 ({STEPS} env steps) in {run} is kept" in capsys.readouterr().err
 

@@ -35,7 +35,7 @@ import time
 from typing import Any
 
 from mlsh_core.extras import require
-from mlsh_core.group import Group, GroupResult, tasks_needed
+from mlsh_core.group import Group, GroupResult, finish_iterations, tasks_needed
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.trainer import MetaTrainer, RunConfig, TrainingError
 
@@ -98,7 +98,7 @@ class GroupWorker:
         rollouts = collect_rollouts(jobs, self.run.subs, steps=self.run.vector_steps,
                                     macro_duration=self.run.cfg.macro_duration)
         t2 = time.perf_counter()
-        results = [g.finish_iteration(r) for g, r in zip(groups, rollouts)]
+        results = finish_iterations(groups, rollouts)
         t3 = time.perf_counter()
         out = [(r, g.state()) for r, g in zip(results, groups)]
         return out, {"load": t1 - t0, "rollout": t2 - t1, "masters": t3 - t2, "state": time.perf_counter() - t3}

@@ -43,6 +43,8 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     if args.master_opt:  # a resumed run's masters take these at once (a learner's lr and clip are its config's)
         changed["master_opts"] = key_values(args.master_opt, "--master-opt")
     if (out / "checkpoint.mlsh").exists():
+        if args.task_opt:  # a resumed run's envs are remade with these (its next iteration starts from a reset)
+            changed["task_opts"] = key_values(args.task_opt, "--task-opt")
         trainer = MetaTrainer.from_checkpoint(out, total_steps=args.total_steps, env_workers=args.env_workers,
                                               **changed)
     else:
@@ -264,7 +266,8 @@ def main() -> None:
     p.add_argument("--warmup", type=int, default=None)
     p.add_argument("--joint", type=int, default=None)
     p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
-                   help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation)")
+                   help="env option of the task, e.g. observe_xy=true (the torso's xy in the observation); "
+                        "on a resumed run, these replace its task options")
     p.add_argument("--env-workers", type=int, default=0,
                    help="worker processes stepping a share of the envs beside this one (1 on a 2-core machine)")
     p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",

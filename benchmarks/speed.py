@@ -21,6 +21,7 @@ to one core for stable numbers::
     taskset -c 1 python benchmarks/speed.py            # each measurement ~10 s (about 2 minutes)
     python benchmarks/speed.py --quick                 # smoke check, well under a minute
     taskset -c 0 python benchmarks/speed.py --tasks ant_twowalk --rollout-only   # 3D: rollout vs raw MuJoCo
+    taskset -c 1 python benchmarks/speed.py --warm     # each loop timed again once compiled (ppo-jax)
 """
 from __future__ import annotations
 
@@ -203,16 +204,22 @@ class LoopResult:
     ms_per_update: dict[str, float]
 
 
-def loop_rate(task: str, seconds: float, min_iterations: int, learner: str = LEARNER) -> LoopResult:
+def loop_rate(task: str, seconds: float, min_iterations: int, learner: str = LEARNER,
+              iterations: int | None = None) -> LoopResult:
     """``MetaTrainer(RunConfig(task=task, master=learner, sub=learner)).train()`` from scratch, stopped after
-    ``seconds`` (and at least ``min_iterations`` meta-iterations) through its ``on_iteration`` hook."""
+    ``seconds`` (and at least ``min_iterations`` meta-iterations), or after exactly ``iterations``, through
+    its ``on_iteration`` hook. The seed is fixed, so a second loop of at most the first one's iterations
+    meets only the array shapes the first one met (what ``--warm`` uses)."""
     trainer = MetaTrainer(RunConfig(task=task, total_steps=10**12, master=learner, sub=learner))
     phases: list[str] = []
     start = time.perf_counter()
 
     def on_iteration(rows: list[dict[str, Any]]) -> None:
         phases.extend(r["phase"] for r in rows)
-        if time.perf_counter() - start >= seconds and trainer.iteration >= min_iterations:
+        if iterations is not None:
+            if trainer.iteration >= iterations:
+                raise _Enough
+        elif time.perf_counter() - start >= seconds and trainer.iteration >= min_iterations:
             raise _Enough
 
     with timed_loop_parts((learner,)) as (times, calls), contextlib.redirect_stderr(io.StringIO()):  # no progress lines
@@ -276,6 +283,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-sb3", action="store_true", help="skip the Stable-Baselines3 baseline")
     parser.add_argument("--rollout-only", action="store_true",
                         help="only raw env and hierarchical rollout (e.g. --tasks ant_twowalk: the 3D tasks' check)")
+    parser.add_argument("--warm", action="store_true",
+                        help="time each training loop a second time, over the first pass's iterations: the rate "
+                             "once every shape is compiled (ppo-jax's steady state; the first pass's is printed too)")
     args = parser.parse_args(argv)
     seconds = args.seconds if args.seconds is not None else (1.5 if args.quick else 10.0)
     torch.set_num_threads(1)
@@ -301,8 +311,14 @@ def main(argv: list[str] | None = None) -> None:
             continue
         loops = {}
         for learner in args.learners:
-            loop = loops[learner] = loop_rate(name, seconds, 2 if args.quick else d.warmup + d.joint, learner)
-            print(f"  training loop, {learner:<9} (train)   {fmt_rate(loop.rate)}   {loop.iterations} "
+            loop = loop_rate(name, seconds, 2 if args.quick else d.warmup + d.joint, learner)
+            if args.warm:
+                print(f"  training loop, {learner:<9} first pass  {fmt_rate(loop.rate)}   {loop.iterations} "
+                      "meta-iterations, compiles included", flush=True)
+                loop = loop_rate(name, seconds, 0, learner, iterations=loop.iterations)
+            loops[learner] = loop
+            label = "(warm) " if args.warm else "(train)"
+            print(f"  training loop, {learner:<9} {label}   {fmt_rate(loop.rate)}   {loop.iterations} "
                   f"meta-iterations, {100 * loop.joint_share:.0f}% of group-iterations in the joint phase", flush=True)
             print("    time split: " + ", ".join(f"{k} {100 * v:.0f}%" for k, v in loop.split.items())
                   + "; per learner update: "
@@ -326,7 +342,7 @@ def main(argv: list[str] | None = None) -> None:
         ratio = f"{loop.rate.per_second / sb3.per_second:.1f}x" if isinstance(sb3, Rate) else "n/a"
         shares = " / ".join(f"{100 * loop.split[k]:.0f}%" for k in ("rollouts", "master updates", "sub updates",
                                                                       "views", "other"))
-        print(f"| {name} | {learner} | {raw.per_second:,.0f} | {roll.per_second:,.0f} "
+        print(f"| {name} | {learner}{' (warm)' if args.warm else ''} | {raw.per_second:,.0f} | {roll.per_second:,.0f} "
               f"| {roll.per_second / raw.per_second:.2f} | {loop.rate.per_second:,.0f} | {sb3_s} | {ratio} "
               f"| {shares} |")
     print(f"\ntotal {time.perf_counter() - begin:.0f} s; torch threads at the end: {torch.get_num_threads()}")

@@ -155,10 +155,9 @@ class Group:
 def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout]) -> list[GroupResult]:
     """``finish_iteration`` of several groups, their masters updated in one ``update_all`` call.
 
-    A learner class's ``update_many`` may stack the masters (ppo-torch does). That is only allowed to
-    change a run's numbers if each master's result does not depend on which others share its call,
-    since the Ray engine's workers each update their own groups' masters: ppo-torch's stacked step
-    computes each learner's slice alone (tests/test_ppo_torch.py checks it bit for bit).
+    A learner class's ``update_many`` may stack the masters, but each master's result must not depend
+    on which others share the call: the Ray engine's workers each update their own groups' masters,
+    and a run's numbers must not depend on how groups are spread over them (``Learner.update_many``).
     """
     for g, r in zip(groups, rollouts):
         if not np.all(np.isfinite(r.rewards)):

@@ -1,7 +1,8 @@
 """A whole run as a user times it: ``mlsh`` from start to exit against SB3 PPO ``learn()``. Prints a table.
 
 - mlsh: ``mlsh --task moving_bandits --total-steps S --master L --sub L --eval-tasks 0`` in a fresh
-  process, wall clock from start to exit: imports, the run's checkpoints and logs, no evaluation.
+  process (``python -m mlsh_core.cli``, the module behind the ``mlsh`` command), wall clock from
+  start to exit: imports, the run's checkpoints and logs, no evaluation.
 - SB3: a fresh process that imports Stable-Baselines3, builds 8 envs of the same task in a
   DummyVecEnv and runs ``PPO("MlpPolicy", n_steps=D/8, batch_size=64, n_epochs=10, net_arch [64, 64],
   device="cpu").learn(S)`` with one torch thread: the same rollout size D and update settings as

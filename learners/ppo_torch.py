@@ -288,7 +288,7 @@ class PPOTorch(Learner):
             parts = [todo]
         failure: tuple["PPOTorch", list[float]] | None = None
         for idx in parts:
-            metrics, failed = cls._update_stacked([learners[i] for i in idx], [prepared[i] for i in idx],
+            metrics, failed = PPOTorch._update_stacked([learners[i] for i in idx], [prepared[i] for i in idx],
                                                   [plans[i] for i in idx])
             for i, m in zip(idx, metrics):
                 out[i] = m
@@ -313,8 +313,8 @@ class PPOTorch(Learner):
             mask[e * m + which, position] = 1.0
         return rows, mask
 
-    @classmethod
-    def _update_stacked(cls, group: list["PPOTorch"], prepared: list[tuple], plans: list[tuple[np.ndarray, np.ndarray]]
+    @staticmethod
+    def _update_stacked(group: list["PPOTorch"], prepared: list[tuple], plans: list[tuple[np.ndarray, np.ndarray]]
                         ) -> tuple[list[dict[str, float]], tuple["PPOTorch", list[float]] | None]:
         """The stacked update of ``update_many`` on these learners (one may appear twice: its second copy's
         results are dropped): each learner's metrics ({} for one that failed), and the first failure."""

@@ -25,9 +25,11 @@ from mlsh_core.views import View  # noqa: E402
 
 OBS_SPACE = gym.spaces.Box(-np.inf, np.inf, (6,), np.float32)
 BOX = gym.spaces.Box(-1, 1, (3,), np.float32)
-# (role, action space, config): the default master; a Box sub-policy with an entropy bonus and per-minibatch
-# advantage normalisation; a Discrete sub-policy (normalised observations) without value or gradient clipping
-CASES = [("master", gym.spaces.Discrete(5), {}),
+# (role, action space, config): a master (lr 0.003: at its default 0.01, 50 Adam steps on random advantages
+# amplify float32 rounding across the clip's kink, to 2e-2 in the parameters on an AVX2 CPU, 1e-6 at 0.003);
+# a Box sub-policy with an entropy bonus and per-minibatch advantage normalisation; a Discrete sub-policy
+# (normalised observations) without value or gradient clipping
+CASES = [("master", gym.spaces.Discrete(5), {"lr": 0.003}),
          ("sub", BOX, {"ent_coef": 0.01, "adv_norm": "minibatch", "init_log_std": -0.5}),
          ("sub", gym.spaces.Discrete(4), {"clip_vloss": False, "max_grad_norm": 0.0})]
 CASE_IDS = ["master-discrete", "sub-box-entropy", "sub-discrete-noclip"]

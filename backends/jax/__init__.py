@@ -19,6 +19,7 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import functools  # noqa: E402
 import math  # noqa: E402
 from typing import Any, Callable, Mapping, Sequence  # noqa: E402
 
@@ -220,8 +221,10 @@ def torch_clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
     return optax.GradientTransformation(lambda params: optax.EmptyState(), update)
 
 
+@functools.lru_cache(maxsize=64)
 def make_optimizer(lr: float, eps: float, max_grad_norm: float) -> optax.GradientTransformation:
-    """Gradient-norm clip then Adam, the torch learner's optimizer.
+    """Gradient-norm clip then Adam, the torch learner's optimizer (one object per setting, so that
+    ``init_optimizer_state`` finds its traced structure again).
 
     torch's Adam divides by sqrt(v̂) + eps, and so does optax's ``scale_by_adam`` with ``eps_root=0``
     (its default): the same update up to float rounding.
@@ -234,10 +237,19 @@ def make_optimizer(lr: float, eps: float, max_grad_norm: float) -> optax.Gradien
 def init_optimizer_state(optimizer: optax.GradientTransformation, params: Any) -> Any:
     """``optimizer.init(params)`` without compiling: the structure by tracing, the zeros from numpy.
 
-    Eagerly, optax's init compiles one op per parameter shape; Adam's state starts as all zeros.
+    Eagerly, optax's init compiles one op per parameter shape; Adam's state starts as all zeros. The
+    traced structure is kept per optimizer and parameter layout: tracing costs ~20 ms, and a run makes
+    a fresh master for every task (175 in a 1M-step Moving Bandits run).
     """
-    shapes = jax.eval_shape(optimizer.init, params)
+    layout = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x)), params)
+    leaves, tree = jax.tree.flatten(layout)
+    shapes = _optimizer_state_shapes(optimizer, tree, tuple((s.shape, s.dtype) for s in leaves))
     return jax.tree.map(lambda s: jnp.asarray(np.zeros(s.shape, s.dtype)), shapes)
+
+
+@functools.lru_cache(maxsize=64)
+def _optimizer_state_shapes(optimizer: optax.GradientTransformation, tree: Any, leaves: tuple) -> Any:
+    return jax.eval_shape(optimizer.init, jax.tree.unflatten(tree, [jax.ShapeDtypeStruct(*x) for x in leaves]))
 
 
 def _adam_state(state: Any) -> optax.ScaleByAdamState:

@@ -39,6 +39,7 @@ from typing import Any, Callable, Iterator
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout too
 
+import mlsh_core  # noqa: E402,F401  (before numpy: one OpenBLAS thread, as the mlsh command runs; SB3 too)
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cold-jax", action="store_true", help="ppo-jax runs with an empty compilation cache")
     args = parser.parse_args(argv)
     steps = args.total_steps
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # both sides: what the mlsh command sets for itself
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for learner in args.learners:

@@ -8,6 +8,14 @@
 """
 __version__ = "0.1.0"
 
+import os  # noqa: E402
+
+# Acting multiplies a few rows by 64-wide layers thousands of times a second, in numpy: OpenBLAS's
+# threads only add wake-ups there (a 2x64 MLP forward on 80 rows: 0.17 ms single-threaded, 0.28-0.59 ms
+# with two threads). Effective only if numpy is not loaded yet (the ``mlsh`` command); an explicit
+# OPENBLAS_NUM_THREADS wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from mlsh_core.api import Hierarchy, Run  # noqa: E402
 from mlsh_core.evaluation import EvalResult  # noqa: E402
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec, check_learner_fits  # noqa: E402

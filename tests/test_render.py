@@ -130,7 +130,7 @@ def test_transfer_eval_uses_the_new_tasks_and_defaults_and_refuses_other_spaces(
 
 @pytest.mark.torch
 @pytest.mark.slow
-def test_render_cli_video_picture_and_errors(tmp_path):
+def test_render_cli_video_picture_and_errors(tmp_path, capsys):
     pytest.importorskip("torch")  # the run trains ppo-torch
     pytest.importorskip("imageio")
     run = tmp_path / "run"
@@ -150,15 +150,18 @@ def test_render_cli_video_picture_and_errors(tmp_path):
     res = mlsh("render", "--run", str(run), "--out", str(tmp_path / "subs.png"), "--episodes", "2",
                "--max-steps", "20")
     assert res.returncode == 0 and (tmp_path / "subs.png").stat().st_size > 0, res.stderr
+    from mlsh_core.cli import main  # the refusals in this process: each fresh one would import torch again
+
     for args, message in [(["--sub", "4"], "--sub must be a sub-policy index in 0..3"),
                           (["--out", str(tmp_path / "x.txt")], "--out must end in one of"),
                           (["--task", "moving_bandits", "--sub", "0"], "transfer needs the same observation"),
                           (["--size", "64"], "--size applies to tasks whose envs take width and height"),
                           (["--size", "8"], "--size")]:
-        res = mlsh("render", "--run", str(run), *args)
-        assert res.returncode == 2 and message in res.stderr, (args, res.stderr)
-    res = mlsh("eval", "--run", str(run), "--task", "moving_bandits")
-    assert res.returncode == 2 and "transfer needs the same" in res.stderr
+        capsys.readouterr()
+        assert main(["render", "--run", str(run), *args]) == 2, args
+        assert message in capsys.readouterr().err, args
+    assert main(["eval", "--run", str(run), "--task", "moving_bandits"]) == 2
+    assert "transfer needs the same" in capsys.readouterr().err
 
 
 @pytest.mark.torch

@@ -169,27 +169,6 @@ def test_a_builtin_without_its_extra_is_listed_as_not_installed():
     assert "ppo-jax" not in res.stderr  # a missing extra is not a warning
 
 
-@pytest.mark.parametrize("given, expected", [(None, "1"), ("2", "2")])
-def test_the_command_runs_numpy_blas_on_one_thread_unless_told_otherwise(given, expected):
-    """Importing mlsh_core (the mlsh command's first import) asks OpenBLAS for one thread before numpy loads;
-    an OPENBLAS_NUM_THREADS the user set is kept."""
-    import os
-
-    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
-    if given is not None:
-        env["OPENBLAS_NUM_THREADS"] = given
-    code = ("import os, sys\n"
-            "class Seen:  # prints the setting at the moment numpy starts loading\n"
-            "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name == 'numpy':\n"
-            "            print(os.environ.get('OPENBLAS_NUM_THREADS'))\n"
-            "sys.meta_path.insert(0, Seen())\n"
-            "import mlsh_core.cli\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
-    assert res.returncode == 0, res.stderr
-    assert res.stdout.split() == [expected]
-
-
 @pytest.mark.parametrize("args, message", [
     (["--master-opt", "clip_coef=x"], "option clip_coef of learner 'ppo-torch' (master) must be a finite number"),
     (["--sub-opt", "normalize_obs=3"], "must be true or false"),

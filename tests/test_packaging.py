@@ -1,7 +1,11 @@
-"""The installed distribution: import names only this project uses, and a slim base install."""
+"""The installed distribution: import names only this project uses, a slim base install, and what importing
+the core sets up."""
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from importlib.metadata import distribution
 
 import pytest
@@ -47,3 +51,22 @@ def test_base_install_is_numpy_gymnasium_and_pymunk():
 def test_each_name_imports_from_this_project(name):
     module = __import__(name)
     assert module.__file__ is not None
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("2", "2")])
+def test_the_command_runs_numpy_blas_on_one_thread_unless_told_otherwise(given, expected):
+    """Importing mlsh_core (the mlsh command's first import) asks OpenBLAS for one thread before numpy loads;
+    an OPENBLAS_NUM_THREADS the user set is kept. Needs no backend: the core alone does it."""
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = ("import os, sys\n"
+            "class Seen:  # prints the setting at the moment numpy starts loading\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'numpy':\n"
+            "            print(os.environ.get('OPENBLAS_NUM_THREADS'))\n"
+            "sys.meta_path.insert(0, Seen())\n"
+            "import mlsh_core.cli\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.split() == [expected]

@@ -241,14 +241,14 @@ def init_optimizer_state(optimizer: optax.GradientTransformation, params: Any) -
     traced structure is kept per optimizer and parameter layout: tracing costs ~20 ms, and a run makes
     a fresh master for every task (175 in a 1M-step Moving Bandits run).
     """
-    layout = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x)), params)
-    leaves, tree = jax.tree.flatten(layout)
-    shapes = _optimizer_state_shapes(optimizer, tree, tuple((s.shape, s.dtype) for s in leaves))
+    leaves, tree = jax.tree.flatten(params)
+    shapes = _optimizer_state_shapes(optimizer, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
     return jax.tree.map(lambda s: jnp.asarray(np.zeros(s.shape, s.dtype)), shapes)
 
 
 @functools.lru_cache(maxsize=64)
 def _optimizer_state_shapes(optimizer: optax.GradientTransformation, tree: Any, leaves: tuple) -> Any:
+    """The traced state structure for parameters of this tree and these (shape, dtype) leaves."""
     return jax.eval_shape(optimizer.init, jax.tree.unflatten(tree, [jax.ShapeDtypeStruct(*x) for x in leaves]))
 
 

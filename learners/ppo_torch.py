@@ -335,34 +335,38 @@ class PPOTorch(Learner):
         for j, (r, m_) in enumerate(plans):
             rows[j, :r.shape[0], :r.shape[1]] = r
             mask[j, :r.shape[0], :r.shape[1]] = m_
-        rows_t, mask_t = torch.from_numpy(rows), torch.from_numpy(mask)
+        mask_t = torch.from_numpy(mask)
         counts = mask.sum(axis=2)  # (L, steps): 0 for a padding step
         valid = counts > 0
 
-        # stacked parameters: one flat (L, P) leaf, each parameter a view of it
-        shapes = [tuple(p.shape) for p in first._params]
-        numels = [int(np.prod(sh)) for sh in shapes]
-        offsets = np.concatenate([[0], np.cumsum(numels)]).tolist()
-        with torch.no_grad():
-            flat = torch.stack([torch.cat([p.reshape(-1) for p in lr._params]) for lr in group])
-        flat.requires_grad_(True)
-        adam = [lr._adam_state() for lr in group]
+        # stacked parameters: one (L, ...) leaf per parameter. Learner j's rows of them are its own tensors in
+        # the fused Adam call, as in its own optimizer; views of one flat leaf would cost each step a
+        # zero-filled gradient of the whole flat leaf per parameter in autograd's slice backward.
         names = list(first.parameters())
-        exp_avg = torch.stack([torch.from_numpy(np.concatenate([a["exp_avg"][k].reshape(-1) for k in names]))
-                               for a in adam])
-        exp_avg_sq = torch.stack([torch.from_numpy(np.concatenate([a["exp_avg_sq"][k].reshape(-1) for k in names]))
-                                  for a in adam])
+        with torch.no_grad():
+            leaves = [torch.stack([lr._params[i] for lr in group]) for i in range(len(names))]
+        for leaf in leaves:
+            leaf.requires_grad_(True)
+        adam = [lr._adam_state() for lr in group]
+        exp_avg = [torch.from_numpy(np.stack([a["exp_avg"][k] for a in adam]).astype(np.float32, copy=False))
+                   for k in names]
+        exp_avg_sq = [torch.from_numpy(np.stack([a["exp_avg_sq"][k] for a in adam]).astype(np.float32, copy=False))
+                      for k in names]
         step_counts = [torch.tensor(float(a["step"])) for a in adam]
-        views_of = [flat[:, a:b].view((L,) + sh) for a, b, sh in zip(offsets[:-1], offsets[1:], shapes)]
         depth = len(first._policy_layers)
-        policy = [(views_of[2 * i], views_of[2 * i + 1]) for i in range(depth)]
-        value = [(views_of[2 * (depth + i)], views_of[2 * (depth + i) + 1]) for i in range(depth)]
-        log_std = None if first._discrete else views_of[4 * depth]
+        policy = [(leaves[2 * i], leaves[2 * i + 1]) for i in range(depth)]
+        value = [(leaves[2 * (depth + i)], leaves[2 * (depth + i) + 1]) for i in range(depth)]
+        log_std = None if first._discrete else leaves[4 * depth]
         beta1, beta2 = first.optimizer.param_groups[0]["betas"]
         lr_value, eps = float(first.config["lr"]), float(first.config["adam_eps"])
-        rows_of = [flat[j] for j in range(L)]
+        with torch.no_grad():
+            rows_of = [[leaf[j] for leaf in leaves] for j in range(L)]
+        avg_of = [[t[j] for t in exp_avg] for j in range(L)]
+        sq_of = [[t[j] for t in exp_avg_sq] for j in range(L)]
+        # the minibatches' rows as indices into the (L * width) stacked rows: one index_select per tensor
+        flat_rows = torch.from_numpy(rows + (np.arange(L) * width)[:, None, None])
+        obs_rows, action_rows, per_rows = (t.reshape((L * width,) + tuple(t.shape[2:])) for t in (obs, actions, per_row))
 
-        arange = torch.arange(L).unsqueeze(1)
         failed = [False] * L
         failure: tuple[PPOTorch, list[float]] | None = None
         record = torch.zeros((steps, 6, L))  # policy, value, entropy, kl sum, clipped rows, count
@@ -370,9 +374,10 @@ class PPOTorch(Learner):
             active = [j for j in range(L) if valid[j, s] and not failed[j]]
             if not active:
                 continue
-            idx, m = rows_t[:, s], mask_t[:, s]
+            idx, m = flat_rows[:, s].reshape(-1), mask_t[:, s]
             count = m.sum(1).clamp(min=1.0)
-            mb_obs, mb_actions, mb_rows = obs[arange, idx], actions[arange, idx], per_row[arange, idx]
+            mb_obs, mb_actions, mb_rows = (t.index_select(0, idx).view((L, size) + tuple(t.shape[1:]))
+                                           for t in (obs_rows, action_rows, per_rows))
             old_log_prob, old_values, adv, returns = mb_rows.unbind(-1)
             mean = lambda x: (x * m).sum(1) / count  # noqa: E731  (each learner's mean over its real rows)
             if hp.minibatch_adv_norm:
@@ -407,19 +412,23 @@ class PPOTorch(Learner):
                         failure = (group[j], [loss[j].item(), policy_loss[j].item(), value_loss[j].item()])
             if not active:
                 continue
-            flat.grad = None
+            for leaf in leaves:
+                leaf.grad = None
             torch.where(torch.isfinite(loss), loss, torch.zeros_like(loss)).sum().backward()
             with torch.no_grad():
-                grads = flat.grad
-                if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm_ on its parameters
-                    norms = torch.linalg.vector_norm(grads, 2.0, dim=1, keepdim=True)
-                    grads.mul_(torch.clamp((norms + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0))
-                grads_of = [grads[j] for j in active]
+                grads = [leaf.grad if leaf.grad is not None else torch.zeros_like(leaf) for leaf in leaves]
+                if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm on its own parameters
+                    norms = torch.stack([torch.linalg.vector_norm(g.reshape(L, -1), 2.0, dim=1) for g in grads], 1)
+                    total = torch.linalg.vector_norm(norms, 2.0, dim=1)
+                    coef = torch.clamp((total + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0)
+                    torch._foreach_mul_(grads, [coef.view((L,) + (1,) * (g.dim() - 1)) for g in grads])
                 steps_active = [step_counts[j] for j in active]
                 torch._foreach_add_(steps_active, 1)
-                torch._fused_adam_([rows_of[j] for j in active], grads_of, [exp_avg[j] for j in active],
-                                   [exp_avg_sq[j] for j in active], [], steps_active, amsgrad=False, lr=lr_value,
-                                   beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
+                n_params = len(leaves)
+                torch._fused_adam_([p for j in active for p in rows_of[j]], [g[j] for j in active for g in grads],
+                                   [t for j in active for t in avg_of[j]], [t for j in active for t in sq_of[j]], [],
+                                   [step_counts[j] for j in active for _ in range(n_params)], amsgrad=False,
+                                   lr=lr_value, beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
                                    maximize=False, grad_scale=None, found_inf=None)
                 record[s] = torch.stack([policy_loss, value_loss, entropy, ((ratio - 1) - log_ratio).mul(m).sum(1),
                                          ((ratio - 1).abs() > hp.clip).float().mul(m).sum(1), m.sum(1)])
@@ -428,17 +437,16 @@ class PPOTorch(Learner):
                         record[s, :, j] = 0.0
                         valid[j, s] = False
 
-        flat_np, avg_np, sq_np = flat.detach().numpy(), exp_avg.numpy(), exp_avg_sq.numpy()
         stats = record.numpy().astype(np.float64)
 
-        def unflat(row: np.ndarray) -> dict[str, np.ndarray]:
-            return {k: row[a:b].reshape(sh).copy() for k, a, b, sh in zip(names, offsets[:-1], offsets[1:], shapes)}
+        def row(tensors: list[torch.Tensor], j: int) -> dict[str, np.ndarray]:
+            return {k: t.detach()[j].numpy().copy() for k, t in zip(names, tensors)}
         out: list[dict[str, float]] = []
         for j, lr in enumerate(group):
             if any(lr is x for x in group[:j]):  # a lone master's copy: its results are dropped
                 continue
-            lr.load_parameters(unflat(flat_np[j]))
-            lr._load_adam_state(ppo_common.adam_state(int(step_counts[j].item()), unflat(avg_np[j]), unflat(sq_np[j])))
+            lr.load_parameters(row(leaves, j))
+            lr._load_adam_state(ppo_common.adam_state(int(step_counts[j].item()), row(exp_avg, j), row(exp_avg_sq, j)))
             if failed[j]:
                 out.append({})
                 continue

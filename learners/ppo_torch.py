@@ -365,7 +365,8 @@ class PPOTorch(Learner):
         sq_of = [[t[j] for t in exp_avg_sq] for j in range(L)]
         # the minibatches' rows as indices into the (L * width) stacked rows: one index_select per tensor
         flat_rows = torch.from_numpy(rows + (np.arange(L) * width)[:, None, None])
-        obs_rows, action_rows, per_rows = (t.reshape((L * width,) + tuple(t.shape[2:])) for t in (obs, actions, per_row))
+        obs_rows, action_rows, per_rows = (t.reshape((L * width,) + tuple(t.shape[2:]))
+                                           for t in (obs, actions, per_row))
 
         failed = [False] * L
         failure: tuple[PPOTorch, list[float]] | None = None

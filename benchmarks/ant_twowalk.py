@@ -42,6 +42,8 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     changed: dict = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
     if args.master_opt:  # a resumed run's masters take these at once (a learner's lr and clip are its config's)
         changed["master_opts"] = key_values(args.master_opt, "--master-opt")
+    if args.sub_opt:  # e.g. policy_init_gain, which only a new run's sub-policies use
+        changed["sub_opts"] = key_values(args.sub_opt, "--sub-opt")
     if (out / "checkpoint.mlsh").exists():
         if args.task_opt:  # a resumed run's envs are remade with these (its next iteration starts from a reset)
             changed["task_opts"] = key_values(args.task_opt, "--task-opt")
@@ -275,6 +277,8 @@ def main() -> None:
                         "0.1 for a new one); a resumed run takes the new value from here on")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
                    help="master learner option, repeatable, e.g. lr=0.03 (also for a resumed run)")
+    p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE",
+                   help="sub-policy learner option, repeatable, e.g. policy_init_gain=0.1")
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()

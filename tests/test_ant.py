@@ -336,3 +336,27 @@ def test_tiny_mlsh_run_with_ppo_torch(task):
     if task != "ant_obstacle":  # a healthy bonus of 1 per step, less the control cost (about 0.5), little
         # progress on average (one short episode that falls while moving away can end below 0)
         assert 0 < np.mean([r["episode_return_mean"] for r in rows]) < 60
+
+
+def test_axis_reward_pays_the_velocity_along_the_goal_direction_past_the_goal_too():
+    goal = [2.5, 10.0]
+    env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0, reward="axis")
+    env.reset(seed=0, options={"task": goal})
+    u = env.unwrapped
+    ux, uy = np.asarray(goal) / math.hypot(*goal)
+    for start, end in (((0.0, 0.0), (0.3, 0.4)), ((5.0, 20.0), (5.3, 20.4))):  # before and past the goal
+        place(env, *start)
+        u._last_distance = u.potential()
+        place(env, *end)
+        _, r, terminated, *_ = env.step(np.zeros(8))
+        x, y = u.agent_xy
+        assert not terminated
+        assert u.along_axis() == pytest.approx(x * ux + y * uy)
+        along_start = start[0] * ux + start[1] * uy
+        assert r - 1.0 == pytest.approx((u.along_axis() - along_start) / u.dt)  # 1.0: the healthy bonus
+        assert r - 1.0 > 5.0  # about 0.5 m / 0.05 s, also 10 m past the goal
+    bandits = gym.make("mlsh/AntBandits-v0", reward="axis")
+    bandits.reset(seed=0, options={"task": 0})
+    assert bandits.unwrapped.along_axis() == pytest.approx(bandits.unwrapped.agent_xy[0])  # the +x axis
+    with pytest.raises(ValueError, match="reward must be one of"):
+        gym.make("mlsh/AntMaze-v0", reward="axis")

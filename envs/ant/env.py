@@ -74,7 +74,7 @@ ENEMY_HIT_DISTANCE = 1.0  # m between enemy centre and torso centre
 KNOCKBACK_SPEED = 6.0  # m/s, horizontal, away from the enemy
 KNOCKBACK_LIFT = 2.0  # m/s, upward
 KNOCKBACK_COOLDOWN = 20  # steps (1 s) between two hits
-REWARDS = ("progress", "distance")
+REWARDS = ("progress", "distance")  # every task with a goal point; Twowalk and Bandits add "axis"
 ON_FALL = ("end", "reset", "ignore")
 HEALTHY_Z = (0.2, 1.0)  # Ant-v5's healthy torso heights (m)
 HEALTHY_REWARD = 1.0  # Ant-v5's, per healthy step when a fall ends the episode
@@ -89,6 +89,7 @@ class AntEnv(MujocoEnv, utils.EzPickle):
     default_observe_xy = False
     default_joint_reset_every = 0
     default_on_fall = "end"
+    rewards = REWARDS  # the ``reward`` kinds this task accepts
 
     def __init__(self, render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera_name: str = "overview", observe_xy: bool | None = None,
@@ -97,8 +98,8 @@ class AntEnv(MujocoEnv, utils.EzPickle):
                  on_fall: str | None = None, healthy_reward: float | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
-        if reward not in REWARDS:
-            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+        if reward not in self.rewards:
+            raise ValueError(f"reward must be one of {self.rewards}, got {reward!r}")
         weight_ok = isinstance(ctrl_cost_weight, (int, float)) and math.isfinite(ctrl_cost_weight)
         if not (weight_ok and ctrl_cost_weight >= 0):
             raise ValueError(f"ctrl_cost_weight must be a finite number >= 0, got {ctrl_cost_weight!r}")
@@ -266,6 +267,14 @@ class AntTwowalkEnv(AntEnv):
     control cost (the module's docstring), or with ``reward="distance"`` -distance / ``distance_scale``
     (10 m, the edge distance: about -1 per step at the start, 0 at the goal).
 
+    ``reward="axis"`` pays the velocity along the goal's direction from the start (the unit vector
+    toward the goal) instead of the progress toward the point, minus the same control cost: the
+    released code's Ant movement reward, whose goal was an axis, not a point. Progress toward a point
+    10-11 m away is worth nothing once the ant is there: five macro steps of about 2.1 m reach it
+    within an episode, and a faster walker overshoots and pays the way back. Along an axis every
+    metre pays, however fast. With ``cross_weight`` it is the released code's reward, its cross-axis
+    penalty written as shaping.
+
     ``cross_weight=w`` adds w times the torso's distance from the line through the start (the origin)
     and the goal to the potential, so that the reward also pays w·(progress back toward that line).
     Heading toward a goal at an angle α then earns (cos α - w·sin α) of the speed instead of cos α:
@@ -277,6 +286,7 @@ class AntTwowalkEnv(AntEnv):
     """
 
     xml_file = "twowalk.xml"
+    rewards = REWARDS + ("axis",)
 
     def __init__(self, distance_scale: float = EDGE, cross_weight: float = 0.0, **kwargs: Any) -> None:
         if not distance_scale > 0:
@@ -320,16 +330,25 @@ class AntTwowalkEnv(AntEnv):
         return abs(x * gy - y * gx) / norm if norm > 0 else 0.0
 
     def potential(self) -> float:
-        d = self.distance()
+        d = self.distance() if self.reward_kind != "axis" else -self.along_axis()
         return d + self.cross_weight * self.cross_distance() if self.cross_weight else d
+
+    def along_axis(self) -> float:
+        """How far (metres) the torso has gone along the unit vector from the origin toward the goal
+        (0 for a goal at the origin)."""
+        x, y = self.data.qpos[0:2]
+        gx, gy = self.goal_xy
+        norm = math.hypot(gx, gy)
+        return (x * gx + y * gy) / norm if norm > 0 else 0.0
 
 
 class AntBanditsEnv(AntTwowalkEnv):
     """The original code's AntBandits: two goals, (5, 0) and (0, 5); the task is the index of the
     correct one (never observed). The original paid -distance / 3000 per step; we pay progress toward
     the correct goal minus the control cost, or with ``reward="distance"`` -distance / 5
-    (``distance_scale``, -1 per step at the start). Both goals are drawn; the correct one red, the
-    other grey."""
+    (``distance_scale``, -1 per step at the start), or with ``reward="axis"`` the velocity along the
+    correct goal's axis (+x or +y: the released code's Ant movement reward). Both goals are drawn;
+    the correct one red, the other grey."""
 
     def __init__(self, distance_scale: float = 5.0, **kwargs: Any) -> None:
         super().__init__(distance_scale=distance_scale, **kwargs)

@@ -194,6 +194,8 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
 
         plt = pyplot()
         fig, axes = plt.subplots(1, len(panels), figsize=(3.6 * len(panels), 3.8), squeeze=False)
+        # every panel on one scale, wide enough for the longest arrow (a sprinter's can pass 6 m)
+        top = max([6.0] + [float(np.max(m)) + 0.5 for _, means in panels for m in means.values()])
         for ax, (name, means) in zip(axes[0], panels):
             for g, a in groups.items():
                 r = np.radians(a)
@@ -204,8 +206,8 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
                 ax.annotate("", xy=(m[0], m[1]), xytext=(0, 0), arrowprops=dict(arrowstyle="->", color=color, lw=2.5))
                 ax.plot([], [], color=color, lw=2.5, label=f"sub-policy {k}: {np.linalg.norm(m):.1f} m")
             ax.add_patch(plt.Circle((0, 0), min_metres, fill=False, ls="--", color="0.7", lw=0.8))
-            ax.set_xlim(-1, 6)
-            ax.set_ylim(-1, 6)
+            ax.set_xlim(-1, top)
+            ax.set_ylim(-1, top)
             ax.set_aspect("equal")
             ax.set_title(name, fontsize=9)
             ax.set_xlabel("dx per macro step (m)")
@@ -213,8 +215,8 @@ def compare(runs: list[Path], figure: Path | None, min_metres: float, max_degree
         axes[0][0].set_ylabel("dy (m)")
         fig.suptitle(f"Ant Twowalk: each sub-policy forced, mean torso displacement per macro step "
                      f"(dashed: {min_metres:g} m)", fontsize=9)
-        fig.tight_layout()
-        fig.savefig(figure, dpi=110)
+        fig.tight_layout(rect=(0, 0, 1, 0.96))
+        fig.savefig(figure, dpi=110, bbox_inches="tight")
         plt.close(fig)
         print(f"wrote {figure}")
 

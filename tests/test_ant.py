@@ -360,3 +360,16 @@ def test_axis_reward_pays_the_velocity_along_the_goal_direction_past_the_goal_to
     assert bandits.unwrapped.along_axis() == pytest.approx(bandits.unwrapped.agent_xy[0])  # the +x axis
     with pytest.raises(ValueError, match="reward must be one of"):
         gym.make("mlsh/AntMaze-v0", reward="axis")
+
+
+def test_healthy_z_range_sets_when_a_high_torso_ends_the_episode():
+    ends = {}
+    for z_range in (None, [0.2, math.inf]):
+        env = gym.make("mlsh/AntTwowalk-v0", **({} if z_range is None else {"healthy_z_range": z_range}))
+        env.reset(seed=0, options={"task": [2.5, 10.0]})
+        place(env, 0.0, 0.0, z=1.5)  # a leap: above Ant-v5's 1.0 m, upright
+        _, _, ends[z_range is None], *_ = env.step(np.zeros(8))
+    assert ends == {True: True, False: False}
+    for bad in ([1.0, 0.2], [0.2], "high", [math.nan, 1.0], [-math.inf, 1.0]):
+        with pytest.raises(ValueError, match="healthy_z_range must be"):
+            gym.make("mlsh/AntTwowalk-v0", healthy_z_range=bad)

@@ -19,8 +19,10 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   signal (an 8M-step Twowalk run learned no gait); it stays available as ``reward="distance"``
   (-d / ``distance_scale`` per step). The obstacle course is sparse (1 per step in the goal region).
 - Falls (``on_fall``): with ``"end"``, the default of Twowalk, Bandits and Maze, the episode ends
-  (``terminated``) when the ant is unhealthy, Ant-v5's rule: torso height outside [0.2, 1.0] m, or
-  the torso tilted past 90 degrees (which it cannot recover from); every healthy step then earns
+  (``terminated``) when the ant is unhealthy, Ant-v5's rule: torso height outside [0.2, 1.0] m
+  (``healthy_z_range``), or the torso tilted past 90 degrees (which it cannot recover from). The
+  upper bound also ends a leap: fast Twowalk sub-policies ended more episodes by rising above 1.0 m
+  than by tipping over, and ``healthy_z_range=[0.2, Infinity]`` counts only falls. Every healthy step then earns
   ``healthy_reward`` (1, as Ant-v5), without which ending the episode would be the cheapest way out
   of the control cost. With ``"reset"`` (the obstacle course's default) a tilted ant is put back on
   its feet at its xy and the episode goes on; ``"ignore"`` does neither. ``info["falls"]`` counts
@@ -95,7 +97,8 @@ class AntEnv(MujocoEnv, utils.EzPickle):
                  camera_name: str = "overview", observe_xy: bool | None = None,
                  joint_reset_every: int | None = None, reset_noise_scale: float = 0.1,
                  reward: str = "progress", ctrl_cost_weight: float = CTRL_COST_WEIGHT,
-                 on_fall: str | None = None, healthy_reward: float | None = None) -> None:
+                 on_fall: str | None = None, healthy_reward: float | None = None,
+                 healthy_z_range: Sequence[float] = HEALTHY_Z) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if reward not in self.rewards:
@@ -111,13 +114,20 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         if isinstance(healthy_reward, bool) or not isinstance(healthy_reward, (int, float)) \
                 or not math.isfinite(healthy_reward):
             raise ValueError(f"healthy_reward must be a finite number, got {healthy_reward!r}")
+        z_ok = isinstance(healthy_z_range, (list, tuple)) and len(healthy_z_range) == 2 and all(
+            isinstance(z, (int, float)) and not isinstance(z, bool) and not math.isnan(z) for z in healthy_z_range)
+        if not (z_ok and math.isfinite(healthy_z_range[0]) and healthy_z_range[0] < healthy_z_range[1]):
+            raise ValueError("healthy_z_range must be [low, high] torso heights in m with a finite low < high "
+                             f"(high may be Infinity: no upper bound), got {healthy_z_range!r}")
         utils.EzPickle.__init__(self, render_mode=render_mode, width=width, height=height, camera_name=camera_name,
                                 observe_xy=observe_xy, joint_reset_every=joint_reset_every,
                                 reset_noise_scale=reset_noise_scale, reward=reward,
-                                ctrl_cost_weight=ctrl_cost_weight, on_fall=on_fall, healthy_reward=healthy_reward)
+                                ctrl_cost_weight=ctrl_cost_weight, on_fall=on_fall, healthy_reward=healthy_reward,
+                                healthy_z_range=healthy_z_range)
         self.reward_kind = reward
         self.ctrl_cost_weight = float(ctrl_cost_weight)
         self.on_fall, self.healthy_reward = on_fall, float(healthy_reward)
+        self.healthy_z_range = (float(healthy_z_range[0]), float(healthy_z_range[1]))
         self.observe_xy = self.default_observe_xy if observe_xy is None else bool(observe_xy)
         self.joint_reset_every = self.default_joint_reset_every if joint_reset_every is None else int(joint_reset_every)
         if self.joint_reset_every < 0:
@@ -234,9 +244,11 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         return 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0
 
     def healthy(self) -> bool:
-        """Ant-v5's healthy rule (a finite state, torso height in ``HEALTHY_Z``) and not tilted past 90 degrees."""
+        """Ant-v5's healthy rule (a finite state, torso height in ``healthy_z_range``, Ant-v5's (0.2, 1.0) m
+        unless given) and not tilted past 90 degrees."""
         state_ok = bool(np.isfinite(self.data.qpos).all() and np.isfinite(self.data.qvel).all())
-        return state_ok and HEALTHY_Z[0] <= self.data.qpos[2] <= HEALTHY_Z[1] and not self.fallen()
+        low, high = self.healthy_z_range
+        return state_ok and low <= self.data.qpos[2] <= high and not self.fallen()
 
     def reset_joints(self) -> None:
         """Put the ant back in its initial pose, at rest, keeping its xy position."""

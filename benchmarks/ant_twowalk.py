@@ -77,6 +77,7 @@ def analyse(out: Path, episodes: int, seed: int) -> dict:
                                          final_infos=infos)
             rows[mode] = {k: v[:, :2] for k, v in moved.items()}
             rows[f"{mode}_falls"] = [(k, int(info.get("falls", 0))) for k, info in infos]
+            rows[f"{mode}_leaps"] = [(k, int(info.get("leaps", 0))) for k, info in infos]
         rows["task"] = group.task
         rows["env_steps"] = trainer.env_steps
     finally:
@@ -116,9 +117,15 @@ def report(rows: dict, out: Path) -> dict:
         if falls:  # the ant is put back on its feet when it tips over: how often, per 1000-step episode
             print("falls per episode: " + ", ".join(f"{'master' if k is None else f'sub {k}'} "
                                                      f"{np.mean(v):.2f}" for k, v in by_sub.items()))
+            leaps = rows.get(f"{mode}_leaps", [])
+            leaps_by_sub = {k: [n for j, n in leaps if j == k] for k in by_sub}
+            print("of which leaps (the torso above the healthy range, upright): " + ", ".join(
+                f"{'master' if k is None else f'sub {k}'} {np.mean(v):.2f}" for k, v in leaps_by_sub.items() if v))
         summary[mode] = {"mean": {str(k): v.tolist() for k, v in means.items()}, "cosine": cos,
                          "count": {str(k): len(v) for k, v in rows[mode].items()},
-                         "falls_per_episode": {str(k): float(np.mean(v)) for k, v in by_sub.items()}}
+                         "falls_per_episode": {str(k): float(np.mean(v)) for k, v in by_sub.items()},
+                         "leaps_per_episode": {str(k): float(np.mean([n for j, n in rows.get(f"{mode}_leaps", [])
+                                                                     if j == k] or [0])) for k in by_sub}}
     _plot(rows, out / "displacements.png")
     return summary
 

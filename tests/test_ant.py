@@ -368,8 +368,16 @@ def test_healthy_z_range_sets_when_a_high_torso_ends_the_episode():
         env = gym.make("mlsh/AntTwowalk-v0", **({} if z_range is None else {"healthy_z_range": z_range}))
         env.reset(seed=0, options={"task": [2.5, 10.0]})
         place(env, 0.0, 0.0, z=1.5)  # a leap: above Ant-v5's 1.0 m, upright
-        _, _, ends[z_range is None], *_ = env.step(np.zeros(8))
+        _, _, ends[z_range is None], _, info = env.step(np.zeros(8))
+        assert (info["falls"], info["leaps"]) == ((1, 1) if z_range is None else (0, 0))
     assert ends == {True: True, False: False}
+    env.reset(seed=0, options={"task": [2.5, 10.0]})
+    u = env.unwrapped
+    qpos = u.init_qpos.copy()
+    qpos[3:7] = (0.0, 1.0, 0.0, 0.0)  # upside down, on the ground: a fall, not a leap
+    u.set_state(qpos, np.zeros(u.model.nv))
+    _, _, terminated, _, info = env.step(np.zeros(8))
+    assert terminated and (info["falls"], info["leaps"]) == (1, 0)
     for bad in ([1.0, 0.2], [0.2], "high", [math.nan, 1.0], [-math.inf, 1.0]):
         with pytest.raises(ValueError, match="healthy_z_range must be"):
             gym.make("mlsh/AntTwowalk-v0", healthy_z_range=bad)

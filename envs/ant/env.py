@@ -22,11 +22,12 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   (``terminated``) when the ant is unhealthy, Ant-v5's rule: torso height outside [0.2, 1.0] m
   (``healthy_z_range``), or the torso tilted past 90 degrees (which it cannot recover from). The
   upper bound also ends a leap: fast Twowalk sub-policies ended more episodes by rising above 1.0 m
-  than by tipping over, and ``healthy_z_range=[0.2, Infinity]`` counts only falls. Every healthy step then earns
-  ``healthy_reward`` (1, as Ant-v5), without which ending the episode would be the cheapest way out
-  of the control cost. With ``"reset"`` (the obstacle course's default) a tilted ant is put back on
-  its feet at its xy and the episode goes on; ``"ignore"`` does neither. ``info["falls"]`` counts
-  the falls of the episode. Why "end" by default: under "reset" a fall cost nothing, and a Twowalk
+  than by tipping over, and ``healthy_z_range=[0.2, Infinity]`` ends them only on falls. Every
+  healthy step then earns ``healthy_reward`` (1, as Ant-v5), without which ending the episode would
+  be the cheapest way out of the control cost. With ``"reset"`` (the obstacle course's default) a
+  tilted ant is put back on its feet at its xy and the episode goes on; ``"ignore"`` does neither.
+  ``info["falls"]`` counts the episode's falls, ``info["leaps"]`` those of them that were leaps. Why
+  "end" by default: under "reset" a fall cost nothing, and a Twowalk
   run's sub-policies, forced for whole episodes, tipped over 13-15 times per 1000 steps (3.4M steps
   in): their 3-4 m per macro step came from a gait that never had to stay upright. The master's
   view stays correct either way: an episode that ends inside a macro step closes that macro step.
@@ -207,7 +208,7 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         qvel = self.init_qvel + noise * self.np_random.standard_normal(self.model.nv)
         self.set_state(qpos, qvel)
         self._steps = 0
-        self.falls = 0
+        self.falls = self.leaps = 0
         self._on_reset()
         self._last_distance = self.potential()
         return self._get_obs()
@@ -230,18 +231,23 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         elif self.on_fall == "end":
             terminated = not self.healthy()
             self.falls += int(terminated)
+            self.leaps += int(terminated and self.leapt())
         elif self.on_fall == "reset" and self.fallen():
             self.reset_joints()
             self.falls += 1
         obs = self._get_obs()
         reward = self._reward(a) + (0.0 if terminated else self.healthy_reward)
-        info = {"agent_xy": self.agent_xy, "falls": self.falls, **self._extra_info()}
+        info = {"agent_xy": self.agent_xy, "falls": self.falls, "leaps": self.leaps, **self._extra_info()}
         return obs, reward, terminated, False, info
 
     def fallen(self) -> bool:
         """The torso tilted past 90 degrees (its up axis points below the horizon)."""
         _, qx, qy, _ = self.data.qpos[3:7]
         return 1.0 - 2.0 * (qx * qx + qy * qy) < 0.0
+
+    def leapt(self) -> bool:
+        """The torso above ``healthy_z_range`` while upright: a leap, which Ant-v5's rule counts as a fall."""
+        return bool(self.data.qpos[2] > self.healthy_z_range[1]) and not self.fallen()
 
     def healthy(self) -> bool:
         """Ant-v5's healthy rule (a finite state, torso height in ``healthy_z_range``, Ant-v5's (0.2, 1.0) m

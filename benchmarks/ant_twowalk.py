@@ -112,20 +112,18 @@ def report(rows: dict, out: Path) -> dict:
                 cos[f"{a}-{b}"] = float(means[a] @ means[b] / (na * nb)) if na > 0 and nb > 0 else float("nan")
         if cos:
             print("cosine between mean vectors: " + ", ".join(f"{p}: {c:.2f}" for p, c in cos.items()))
-        falls = rows.get(f"{mode}_falls", [])
+        falls, leaps = rows.get(f"{mode}_falls", []), rows.get(f"{mode}_leaps", [])
         by_sub = {k: [n for j, n in falls if j == k] for k in sorted({j for j, _ in falls}, key=str)}
+        leaps_by_sub = {k: [n for j, n in leaps if j == k] or [0] for k in by_sub}
         if falls:  # the ant is put back on its feet when it tips over: how often, per 1000-step episode
-            print("falls per episode: " + ", ".join(f"{'master' if k is None else f'sub {k}'} "
-                                                     f"{np.mean(v):.2f}" for k, v in by_sub.items()))
-            leaps = rows.get(f"{mode}_leaps", [])
-            leaps_by_sub = {k: [n for j, n in leaps if j == k] for k in by_sub}
-            print("of which leaps (the torso above the healthy range, upright): " + ", ".join(
-                f"{'master' if k is None else f'sub {k}'} {np.mean(v):.2f}" for k, v in leaps_by_sub.items() if v))
+            for title, counts in (("falls per episode", by_sub),
+                                  ("of which leaps (the torso above the healthy range, upright)", leaps_by_sub)):
+                print(f"{title}: " + ", ".join(f"{'master' if k is None else f'sub {k}'} {np.mean(v):.2f}"
+                                               for k, v in counts.items()))
         summary[mode] = {"mean": {str(k): v.tolist() for k, v in means.items()}, "cosine": cos,
                          "count": {str(k): len(v) for k, v in rows[mode].items()},
                          "falls_per_episode": {str(k): float(np.mean(v)) for k, v in by_sub.items()},
-                         "leaps_per_episode": {str(k): float(np.mean([n for j, n in rows.get(f"{mode}_leaps", [])
-                                                                     if j == k] or [0])) for k in by_sub}}
+                         "leaps_per_episode": {str(k): float(np.mean(v)) for k, v in leaps_by_sub.items()}}
     _plot(rows, out / "displacements.png")
     return summary
 

@@ -362,6 +362,36 @@ def test_axis_reward_pays_the_velocity_along_the_goal_direction_past_the_goal_to
         gym.make("mlsh/AntMaze-v0", reward="axis")
 
 
+def test_max_speed_clips_the_velocity_that_pays_keeping_its_direction():
+    goal = [0.0, 10.0]
+    rewards = {}
+    for cap in (None, 2.0):
+        env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0, reward="axis",
+                       **({} if cap is None else {"max_speed": cap}))
+        env.reset(seed=0, options={"task": goal})
+        u = env.unwrapped
+        for name, start, end in (("fast", (0, 0), (0, 0.5)), ("diagonal", (0, 0), (0.5, 0.5)),
+                                 ("slow", (0, 0), (0, 0.05)), ("back", (0, 0), (0, -0.5))):
+            place(env, *start)
+            u.mark_reward_origin()
+            place(env, *end)
+            _, r, *_ = env.step(np.zeros(8))
+            step_xy = u.agent_xy - np.asarray(start, dtype=float)
+            speed = math.hypot(*step_xy) / u.dt
+            rewards[cap, name] = (r - 1.0, step_xy[1] / u.dt, speed)  # 1.0: the healthy bonus
+    for name in ("fast", "diagonal", "slow", "back"):
+        plain, along, speed = rewards[None, name]
+        assert plain == pytest.approx(along)
+        assert rewards[2.0, name][0] == pytest.approx(along * min(1.0, 2.0 / speed))
+    assert rewards[2.0, "fast"][0] == pytest.approx(2.0, rel=0.05)  # about 10 m/s, paid as 2
+    assert rewards[2.0, "diagonal"][0] == pytest.approx(2.0 / math.sqrt(2), rel=0.05)  # 45 deg off pays less
+    assert rewards[2.0, "slow"][0] == pytest.approx(rewards[None, "slow"][0])  # under the cap: unchanged
+    assert rewards[2.0, "back"][0] == pytest.approx(-2.0, rel=0.05)
+    for bad in (0, -1.0, math.inf, "fast", True):
+        with pytest.raises(ValueError, match="max_speed must be"):
+            gym.make("mlsh/AntTwowalk-v0", max_speed=bad)
+
+
 def test_healthy_z_range_sets_when_a_high_torso_ends_the_episode():
     ends = {}
     for z_range in (None, [0.2, math.inf]):

@@ -99,7 +99,7 @@ class AntEnv(MujocoEnv, utils.EzPickle):
                  joint_reset_every: int | None = None, reset_noise_scale: float = 0.1,
                  reward: str = "progress", ctrl_cost_weight: float = CTRL_COST_WEIGHT,
                  on_fall: str | None = None, healthy_reward: float | None = None,
-                 healthy_z_range: Sequence[float] = HEALTHY_Z) -> None:
+                 healthy_z_range: Sequence[float] = HEALTHY_Z, max_speed: float | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if reward not in self.rewards:
@@ -120,15 +120,19 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         if not (z_ok and math.isfinite(healthy_z_range[0]) and healthy_z_range[0] < healthy_z_range[1]):
             raise ValueError("healthy_z_range must be [low, high] torso heights in m with a finite low < high "
                              f"(high may be Infinity: no upper bound), got {healthy_z_range!r}")
+        if max_speed is not None and (isinstance(max_speed, bool) or not isinstance(max_speed, (int, float))
+                                      or not (math.isfinite(max_speed) and max_speed > 0)):
+            raise ValueError(f"max_speed must be None (no cap) or a finite number > 0 (m/s), got {max_speed!r}")
         utils.EzPickle.__init__(self, render_mode=render_mode, width=width, height=height, camera_name=camera_name,
                                 observe_xy=observe_xy, joint_reset_every=joint_reset_every,
                                 reset_noise_scale=reset_noise_scale, reward=reward,
                                 ctrl_cost_weight=ctrl_cost_weight, on_fall=on_fall, healthy_reward=healthy_reward,
-                                healthy_z_range=healthy_z_range)
+                                healthy_z_range=healthy_z_range, max_speed=max_speed)
         self.reward_kind = reward
         self.ctrl_cost_weight = float(ctrl_cost_weight)
         self.on_fall, self.healthy_reward = on_fall, float(healthy_reward)
         self.healthy_z_range = (float(healthy_z_range[0]), float(healthy_z_range[1]))
+        self.max_speed = None if max_speed is None else float(max_speed)
         self.observe_xy = self.default_observe_xy if observe_xy is None else bool(observe_xy)
         self.joint_reset_every = self.default_joint_reset_every if joint_reset_every is None else int(joint_reset_every)
         if self.joint_reset_every < 0:
@@ -173,12 +177,23 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         return self.distance()
 
     def _reward(self, action: np.ndarray) -> float:
-        """Progress on the potential minus the control cost, or -potential / ``distance_scale``."""
+        """Progress on the potential minus the control cost, or -potential / ``distance_scale``.
+
+        With ``max_speed`` the step's planar velocity is clipped to that norm before it pays: the
+        progress is scaled by min(1, max_speed / speed). Going faster than the cap then earns nothing
+        more, while going the wrong way still earns less (a cap on the progress itself would pay a
+        fast walker 45 degrees off as much as one heading straight)."""
         d = self.potential()
         if self.reward_kind == "distance":
             return -d / self.distance_scale
         progress = (self._last_distance - d) / self.dt
         self._last_distance = d
+        if self.max_speed is not None:
+            xy = self.data.qpos[0:2]
+            speed = math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1]) / self.dt
+            self._last_xy = xy.copy()
+            if speed > self.max_speed:
+                progress *= self.max_speed / speed
         a = np.clip(action, -1.0, 1.0)
         return progress - self.ctrl_cost_weight * float(a @ a)
 
@@ -210,8 +225,13 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         self._steps = 0
         self.falls = self.leaps = 0
         self._on_reset()
-        self._last_distance = self.potential()
+        self.mark_reward_origin()
         return self._get_obs()
+
+    def mark_reward_origin(self) -> None:
+        """Measure the next step's progress (and speed) from where the torso is now."""
+        self._last_distance = self.potential()
+        self._last_xy = self.data.qpos[0:2].copy()
 
     def _get_reset_info(self) -> dict[str, Any]:
         return {"agent_xy": self.agent_xy, **self._extra_info()}

@@ -17,7 +17,10 @@ One quadruped (``assets/ant_body.xml``, the classic ant's dimensions) in four wo
   -distance), close to what the original code paid for its Ant movement task (velocity along the
   goal's axis - 0.1 sum(a^2)). -distance itself changes by hundredths per step and gave PPO almost no
   signal (an 8M-step Twowalk run learned no gait); it stays available as ``reward="distance"``
-  (-d / ``distance_scale`` per step). The obstacle course is sparse (1 per step in the goal region).
+  (-d / ``distance_scale`` per step). ``max_speed=c`` (m/s, off by default) pays at most the speed c:
+  the step's planar velocity is clipped to norm c before its progress is taken, so that sprinting
+  earns no more than walking at c while heading off the goal still earns less. The obstacle course is
+  sparse (1 per step in the goal region).
 - Falls (``on_fall``): with ``"end"``, the default of Twowalk, Bandits and Maze, the episode ends
   (``terminated``) when the ant is unhealthy, Ant-v5's rule: torso height outside [0.2, 1.0] m
   (``healthy_z_range``), or the torso tilted past 90 degrees (which it cannot recover from). The

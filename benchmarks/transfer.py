@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 from experiments.common import markdown_table, plot_curves  # noqa: E402
 
 from mlsh_core import checkpoint, registry  # noqa: E402
+from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.evaluation import evaluate  # noqa: E402
 from mlsh_core.trainer import MetaTrainer  # noqa: E402
 from mlsh_tools.flat import FlatPolicy, fine_tune_curves  # noqa: E402
@@ -70,6 +71,8 @@ def main() -> None:
     p.add_argument("--shared-steps", type=int, default=None, help="the shared policy's training env steps "
                    "(default: the run's own)")
     p.add_argument("--seed", type=int, default=12345, help="seed of the tasks and of the baselines")
+    p.add_argument("--task-opt", action="append", metavar="KEY=VALUE", help="env options of --task's envs "
+                   "(given, they replace the run's own, which another task may not take)")
     p.add_argument("--out", default=None, help="figure, JSON and the shared policy (default: the run folder)")
     p.add_argument("--redo", action="store_true", help="run every method again, ignoring kept results")
     a = p.parse_args()
@@ -77,7 +80,8 @@ def main() -> None:
 
     torch.set_num_threads(1)
     trainer = MetaTrainer.from_checkpoint(a.run)
-    tasks = trainer.tasks if a.task is None else registry.load_task(a.task)(**trainer.cfg.task_opts)
+    target_opts = key_values(a.task_opt, "--task-opt") if a.task_opt else trainer.cfg.task_opts
+    tasks = trainer.tasks if a.task is None else registry.load_task(a.task)(**target_opts)
     d = tasks.defaults if a.task else trainer.cfg
     envs, steps = d.envs_per_group, d.rollout_steps
     iterations = a.iterations or (tasks.defaults.warmup if a.task else trainer.cfg.warmup)

@@ -214,6 +214,9 @@ def add_eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--task", type=nonempty,
                    help="evaluate on another task distribution with the same spaces (transfer, e.g. "
                    "ant_obstacle for a run on ant_twowalk); default: the run's task")
+    p.add_argument("--task-opt", action="append", metavar="KEY=VALUE",
+                   help="env option of --task's envs (repeatable; JSON values); given, these replace the run's "
+                   "own env options, which another task may not take (e.g. Twowalk's reward=axis)")
     p.add_argument("--out", type=nonempty, help="folder for eval.csv/eval.png (default: the run folder)")
 
 
@@ -500,9 +503,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
         check_output_folder(out, "--out" if args.out else "--run")
         trainer = MetaTrainer.from_checkpoint(args.run, engine="local")  # only φ is needed
     transfer = args.task is not None and args.task != trainer.cfg.task
+    if args.task_opt and not transfer:
+        trainer.close()
+        raise UsageError("--task-opt sets the env options of another task (with --task); the run's own task "
+                         "keeps the options it was trained with")
     try:
         with usage_errors():
-            tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task)) if transfer else None
+            task_opts = key_values(args.task_opt, "--task-opt") if args.task_opt else trainer.cfg.task_opts
+            tasks = build_tasks(dataclasses.replace(trainer.cfg, task=args.task, task_opts=task_opts)) \
+                if transfer else None
             if transfer:
                 from mlsh_core.evaluation import check_transfer
 

@@ -338,6 +338,30 @@ def test_tiny_mlsh_run_with_ppo_torch(task):
         assert 0 < np.mean([r["episode_return_mean"] for r in rows]) < 60
 
 
+@pytest.mark.torch
+def test_eval_on_another_task_takes_its_own_env_options(tmp_path, capsys):
+    """φ trained with Twowalk's axis reward: the obstacle course does not take that option, and
+    ``mlsh eval --task ant_obstacle --task-opt ...`` gives the course its own."""
+    pytest.importorskip("torch")
+    from mlsh_core.cli import main
+    from mlsh_core.trainer import MetaTrainer, RunConfig
+
+    run = tmp_path / "twowalk"
+    cfg = RunConfig(task="ant_twowalk", groups=1, envs_per_group=1, rollout_steps=40, macro_duration=20,
+                    warmup=1, joint=1, total_steps=40, seed=0,
+                    task_opts={"reward": "axis", "max_speed": 0.6, "cross_weight": 1.0, "max_episode_steps": 40})
+    trainer = MetaTrainer(cfg, run)
+    trainer.train()
+    trainer.close()
+    base = ["eval", "--run", str(run), "--tasks", "1", "--iterations", "1", "--out", str(tmp_path / "e")]
+    assert main([*base, "--task", "ant_obstacle"]) == 2
+    assert "does not take the option(s)" in capsys.readouterr().err
+    assert main([*base, "--task-opt", "max_speed=1.0"]) == 2
+    assert "--task-opt sets the env options of another task" in capsys.readouterr().err
+    assert main([*base, "--task", "ant_obstacle", "--task-opt", "max_episode_steps=40"]) == 0
+    assert (tmp_path / "e" / "eval-ant_obstacle.csv").exists()
+
+
 def test_axis_reward_pays_the_velocity_along_the_goal_direction_past_the_goal_too():
     goal = [2.5, 10.0]
     env = gym.make("mlsh/AntTwowalk-v0", ctrl_cost_weight=0.0, reward="axis")

@@ -323,7 +323,9 @@ class AntTwowalkEnv(AntEnv):
     code's penalty on the position across the goal's axis, written as shaping (a difference of
     potentials), so that it cannot make ending the episode worth more than walking on. 0 (the default)
     is the plain progress reward: with w=1 two runs from scratch were no more split at 2M steps, since
-    the masters, not the reward, kept the sub-policies from specialising (docs/results.md).
+    the masters, not the reward, kept the sub-policies from specialising (docs/results.md). With
+    ``reward="axis"`` and ``max_speed=0.6``, w=1 split the pair's directions on 3 of 3 seeds at 3.6M
+    steps, and one of them met both Twowalk targets at 5.4M (docs/results.md).
     """
 
     xml_file = "twowalk.xml"

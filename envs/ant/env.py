@@ -185,7 +185,8 @@ class AntEnv(MujocoEnv, utils.EzPickle):
         With ``max_speed`` the step's planar velocity is clipped to that norm before it pays: the
         progress is scaled by min(1, max_speed / speed). Going faster than the cap then earns nothing
         more, while going the wrong way still earns less (a cap on the progress itself would pay a
-        fast walker 45 degrees off as much as one heading straight)."""
+        fast walker 45 degrees off as much as one heading straight). Twowalk's ``cross_weight`` term is
+        scaled with it, so on a capped step it is no longer an exact difference of potentials."""
         d = self.potential()
         if self.reward_kind == "distance":
             return -d / self.distance_scale

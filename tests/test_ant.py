@@ -131,7 +131,7 @@ def test_cross_weight_pays_progress_back_toward_the_start_goal_line():
     for e in (env, plain):
         e.reset(seed=0, options={"task": [10.0, 0.0]})
         place(e, 0.0, 0.0)
-        e.unwrapped._last_distance = e.unwrapped.potential()
+        e.unwrapped.mark_reward_origin()
         place(e, 0.5, 0.5)
     _, r, *_ = env.step(np.zeros(8))
     _, r_plain, *_ = plain.step(np.zeros(8))
@@ -168,7 +168,7 @@ def test_a_fall_ends_the_episode_by_default_and_healthy_steps_earn_the_bonus():
     _, r, terminated, _, _ = env.step(np.zeros(8))
     assert not terminated and r == pytest.approx(1.0, abs=0.5)  # the bonus plus a little motion
     u.set_state(_upside_down(u), np.zeros(u.model.nv))
-    u._last_distance = u.distance()
+    u.mark_reward_origin()
     _, r, terminated, truncated, info = env.step(np.zeros(8))
     assert terminated and not truncated and info["falls"] == 1 and r == pytest.approx(0.0, abs=0.5)
     qpos = u.init_qpos.copy()
@@ -370,7 +370,7 @@ def test_axis_reward_pays_the_velocity_along_the_goal_direction_past_the_goal_to
     ux, uy = np.asarray(goal) / math.hypot(*goal)
     for start, end in (((0.0, 0.0), (0.3, 0.4)), ((5.0, 20.0), (5.3, 20.4))):  # before and past the goal
         place(env, *start)
-        u._last_distance = u.potential()
+        u.mark_reward_origin()
         place(env, *end)
         _, r, terminated, *_ = env.step(np.zeros(8))
         x, y = u.agent_xy

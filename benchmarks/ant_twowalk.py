@@ -40,6 +40,8 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     """(wall seconds, env steps of the run, env steps trained by this call: fewer when it resumed)."""
     out = Path(args.out)
     changed: dict = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
+    if args.task_sampling:
+        changed["task_sampling"] = args.task_sampling
     if args.master_opt:  # a resumed run's masters take these at once (a learner's lr and clip are its config's)
         changed["master_opts"] = key_values(args.master_opt, "--master-opt")
     if args.sub_opt:  # e.g. policy_init_gain, which only a new run's sub-policies use
@@ -282,6 +284,8 @@ def main() -> None:
     p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",
                    help="the share of the masters' choices replaced by a random sub-policy (default: the run's, "
                         "0.1 for a new one); a resumed run takes the new value from here on")
+    p.add_argument("--task-sampling", choices=("balanced", "stratified", "independent"), default=None,
+                   help="how tasks are dealt to groups (default: the run config's, balanced)")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
                    help="master learner option, repeatable, e.g. lr=0.03 (also for a resumed run)")
     p.add_argument("--sub-opt", action="append", metavar="KEY=VALUE",

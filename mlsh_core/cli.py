@@ -161,8 +161,9 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
     run.add_argument("--no-stagger", dest="stagger", action="store_false",
                      help="start every group's warmup together (default: staggered)")
     run.add_argument("--task-sampling", choices=SAMPLING_MODES,
-                     help="balanced: deal tasks from a shuffled deck so groups starting together differ "
-                          f"(default {_default('task_sampling')})")
+                     help="balanced: deal tasks from a shuffled deck so groups starting together differ; "
+                          "stratified: keep the groups spread evenly over the task's strata all run long "
+                          f"(Twowalk: its two edges); independent: i.i.d. (default {_default('task_sampling')})")
     run.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
                      help="master option, repeatable (see 'mlsh list --options LEARNER')")
     run.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy option, repeatable")

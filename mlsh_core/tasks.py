@@ -120,8 +120,13 @@ class TaskDistribution(abc.ABC):
     def describe(self, task: Task) -> str:
         return str(task)
 
+    def stratum(self, task: Task) -> str:
+        """The kind of task that ``stratified`` sampling spreads the groups over; by default each task is its
+        own kind. Twowalk's, for one: the edge its goal lies on."""
+        return json.dumps(task, sort_keys=True)
 
-SAMPLING_MODES = ("balanced", "independent")
+
+SAMPLING_MODES = ("balanced", "stratified", "independent")
 
 
 class TaskSampler:
@@ -130,30 +135,68 @@ class TaskSampler:
     ``"balanced"`` deals from a shuffled deck of ``task_set()`` (reshuffled when used up): the marginal
     is still uniform, but groups that start together get different tasks, so the first φ updates
     already mix tasks. Without it, Moving Bandits often starts with most groups on one goal and both
-    sub-policies learn that goal (the collapse users of the original code reported). ``"independent"``
-    (or a distribution without a finite task set) draws i.i.d. with ``distribution.sample``.
+    sub-policies learn that goal (the collapse users of the original code reported).
+
+    ``"stratified"`` keeps the groups spread over the distribution's strata (``stratum(task)``) all run
+    long: each task comes from the stratum least represented among the ``groups - 1`` tasks dealt
+    before it (ties broken at random), and within a stratum from its own shuffled deck. Staggered
+    groups finish their tasks in the order they were dealt, so those are the other groups' current
+    tasks: with Twowalk's two edges and 4 groups, always 2 on each, where a deck lets 3 or 4 groups
+    share an edge for a whole task and φ learns from that edge alone meanwhile.
+
+    ``"independent"`` (or a distribution without a finite task set) draws i.i.d. with
+    ``distribution.sample``.
     """
 
-    def __init__(self, distribution: TaskDistribution, rng: np.random.Generator, mode: str = "balanced") -> None:
+    def __init__(self, distribution: TaskDistribution, rng: np.random.Generator, mode: str = "balanced",
+                 groups: int = 1) -> None:
         if mode not in SAMPLING_MODES:
             raise ValueError(f"task sampling must be one of {', '.join(SAMPLING_MODES)}, got {mode!r}")
-        self.distribution, self.rng = distribution, rng
-        self.tasks = distribution.task_set() if mode == "balanced" else None
+        self.distribution, self.rng, self.mode = distribution, rng, mode
+        self.tasks = distribution.task_set() if mode != "independent" else None
+        if mode == "stratified" and self.tasks is None:
+            raise ValueError(f"stratified task sampling needs a finite task set, and {distribution.name!r} has "
+                             "none (it implements sample() only); use balanced or independent")
         self.deck: list[int] = []
+        self.window = max(int(groups) - 1, 0)
+        self.strata: dict[str, list[int]] = {}  # stratum -> indices into tasks, in task-set order
+        if mode == "stratified":
+            for i, task in enumerate(self.tasks):
+                self.strata.setdefault(distribution.stratum(task), []).append(i)
+        self.decks: dict[str, list[int]] = {name: [] for name in self.strata}
+        self.recent: list[str] = []  # the strata of the last `window` tasks dealt
 
     def __call__(self) -> Task:
         if self.tasks is None:
             return self.distribution.sample(self.rng)
+        if self.mode == "stratified":
+            return self.tasks[self._stratified()]
         if not self.deck:
             self.deck = self.rng.permutation(len(self.tasks)).tolist()
         return self.tasks[self.deck.pop()]
 
+    def _stratified(self) -> int:
+        counts = {name: self.recent.count(name) for name in self.strata}
+        fewest = min(counts.values())
+        candidates = [name for name in self.strata if counts[name] == fewest]
+        name = candidates[int(self.rng.integers(len(candidates)))] if len(candidates) > 1 else candidates[0]
+        if not self.decks[name]:
+            members = self.strata[name]
+            self.decks[name] = [members[i] for i in self.rng.permutation(len(members))]
+        if self.window:
+            self.recent = (self.recent + [name])[-self.window:]
+        return self.decks[name].pop()
+
     def state(self) -> dict[str, Any]:
-        return {"rng": self.rng.bit_generator.state, "deck": list(self.deck)}
+        return {"rng": self.rng.bit_generator.state, "deck": list(self.deck),
+                "decks": {k: list(v) for k, v in self.decks.items()}, "recent": list(self.recent)}
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
         self.deck = list(state["deck"])
+        # checkpoints from before stratified sampling have neither key (and were not stratified)
+        self.decks.update({k: list(v) for k, v in state.get("decks", {}).items() if k in self.decks})
+        self.recent = [k for k in state.get("recent", []) if k in self.strata]
 
 
 def check_same_spaces(distribution: TaskDistribution, rng: np.random.Generator, samples: int = 8) -> None:

@@ -243,7 +243,8 @@ class MetaTrainer:
         # one seed sequence for the whole run: groups and sub-policies get independent streams
         root = np.random.SeedSequence(cfg.seed)
         group_seeds, sub_seeds, task_seed = root.spawn(3)
-        self.task_sampler = TaskSampler(self.tasks, np.random.default_rng(task_seed), cfg.task_sampling)
+        self.task_sampler = TaskSampler(self.tasks, np.random.default_rng(task_seed), cfg.task_sampling,
+                                        cfg.groups)
         self.subs = [self.make_sub(k, int(s.generate_state(1)[0] % 2**31))
                      for k, s in enumerate(sub_seeds.spawn(cfg.num_subs))]
         self._offsets = schedule.stagger_offsets(cfg.groups, cfg.warmup, cfg.joint, cfg.stagger)

@@ -97,3 +97,39 @@ def test_balanced_task_sampling_deals_every_task_before_repeating():
     s()
     restored.load_state(s.state())
     assert [restored() for _ in range(7)] == [s() for _ in range(7)]
+
+
+def test_stratified_task_sampling_keeps_the_groups_spread_over_strata():
+    import pytest
+
+    from mlsh_core.tasks import TaskSampler
+    from mlsh_envs.ant import AntTwowalkTasks
+    from mlsh_envs.moving_bandits import MovingBanditsTasks
+
+    tasks = AntTwowalkTasks()
+    s = TaskSampler(tasks, np.random.default_rng(0), "stratified", groups=4)
+    edges = [tasks.stratum(s()) for _ in range(40)]
+    # every 4 consecutive deals (the 4 groups' current tasks, staggered groups finishing in deal order)
+    assert all(edges[i:i + 4].count("top") == 2 for i in range(37))
+    # independent draws over the same 40 deals do put 3 or 4 groups on one edge somewhere
+    indep = TaskSampler(tasks, np.random.default_rng(0), "independent")
+    ind_edges = [tasks.stratum(indep()) for _ in range(40)]
+    assert any(ind_edges[i:i + 4].count("top") in (0, 1, 3, 4) for i in range(37))
+    # within a stratum, every task is dealt before one repeats
+    s = TaskSampler(tasks, np.random.default_rng(1), "stratified", groups=4)
+    tops = [tuple(t) for t in (s() for _ in range(12)) if tasks.stratum(t) == "top"]
+    assert len(set(tops[:3])) == 3
+    restored = TaskSampler(tasks, np.random.default_rng(9), "stratified", groups=4)
+    restored.load_state(s.state())
+    assert [restored() for _ in range(9)] == [s() for _ in range(9)]
+    # by default each task is its own stratum: Moving Bandits' two goals alternate between 2 groups
+    mb = TaskSampler(MovingBanditsTasks(), np.random.default_rng(0), "stratified", groups=2)
+    draws = [mb() for _ in range(10)]
+    assert all(draws[i] != draws[i + 1] for i in range(9))
+
+    class Continuous(MovingBanditsTasks):
+        def task_set(self):
+            return None
+
+    with pytest.raises(ValueError, match="needs a finite task set.*balanced or independent"):
+        TaskSampler(Continuous(), np.random.default_rng(0), "stratified", groups=4)

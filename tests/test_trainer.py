@@ -184,3 +184,16 @@ def test_master_on_the_sub_policies_timescale():
     master = t.groups[0].master
     assert len(master.views[-1]) == 12
     t.close()
+
+
+def test_stratified_sampling_keeps_every_iterations_groups_spread(monkeypatch):
+    from conftest import CountTasks
+
+    monkeypatch.setattr(CountTasks, "task_set", lambda self: [0, 1, 2, 3, 4, 5], raising=False)
+    monkeypatch.setattr(CountTasks, "stratum", lambda self, task: "even" if task % 2 == 0 else "odd", raising=False)
+    t = MetaTrainer(_cfg(groups=4, task_sampling="stratified"))
+    for _ in range(14):  # W+U = 3: every group takes 4 or more tasks, staggered
+        results, _ = t.step()
+        assert sorted(r.task % 2 for r in results) == [0, 0, 1, 1]
+    assert max(g.task_count for g in t.groups) >= 4
+    t.close()

@@ -58,9 +58,11 @@ class AntTwowalkTasks(TaskDistribution):
     def task_set(self) -> list[list[float]]:
         return ([[o, _EDGE] for o in _TWOWALK_OFFSETS] + [[_EDGE, o] for o in _TWOWALK_OFFSETS])
 
+    def stratum(self, task: Any) -> str:
+        return "top" if task[1] >= task[0] else "right"
+
     def describe(self, task: Any) -> str:
-        edge = "top" if task[1] >= task[0] else "right"
-        return f"goal ({task[0]:g}, {task[1]:g}) on the {edge} edge"
+        return f"goal ({task[0]:g}, {task[1]:g}) on the {self.stratum(task)} edge"
 
 
 class AntBanditsTasks(TaskDistribution):

@@ -162,7 +162,7 @@ class TaskSampler:
         self.strata: dict[str, list[int]] = {}  # stratum -> indices into tasks, in task-set order
         if mode == "stratified":
             for i, task in enumerate(self.tasks):
-                self.strata.setdefault(distribution.stratum(task), []).append(i)
+                self.strata.setdefault(str(distribution.stratum(task)), []).append(i)  # str: JSON checkpoint keys
         self.decks: dict[str, list[int]] = {name: [] for name in self.strata}
         self.recent: list[str] = []  # the strata of the last `window` tasks dealt
 

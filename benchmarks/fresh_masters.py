@@ -22,8 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 from mlsh_core.cli import key_values  # noqa: E402
-from mlsh_core.group import Group, finish_iterations  # noqa: E402
-from mlsh_core.rollout import collect_rollouts  # noqa: E402
+from mlsh_core.evaluation import train_fresh_masters  # noqa: E402
 from mlsh_core.trainer import MetaTrainer  # noqa: E402
 
 
@@ -42,27 +41,15 @@ def fresh_masters(run: Path, tasks: list, opts: dict, iterations: int, seed: int
     base.close()
     trainer = MetaTrainer.from_checkpoint(run, master_opts=master_opts)
     cfg = trainer.cfg
-    rng = np.random.default_rng(seed)
-    groups = [Group(i, trainer.tasks, trainer.make_master, envs=cfg.envs_per_group,
-                    steps_per_iteration=cfg.rollout_steps, macro_duration=cfg.macro_duration, warmup=iterations,
-                    joint=1, first_warmup=iterations, random_choice_prob=cfg.random_choice_prob,
-                    switch_mode=cfg.switch_mode, gamma=cfg.gamma, lam=cfg.lam, seed=int(rng.integers(2**31)),
-                    new_tasks=False) for i in range(len(tasks))]
-    out = {"return": [], "share0": [], "entropy": []}
     try:
-        for g, task in zip(groups, tasks):
-            g.start_task(task)
-        for _ in range(iterations):  # φ frozen: every group stays in warmup
-            rollouts = collect_rollouts([g.begin_iteration() for g in groups], trainer.subs, steps=groups[0].steps,
-                                        macro_duration=cfg.macro_duration)
-            results = finish_iterations(groups, rollouts)
-            out["return"].append([r.episode_return_mean for r in results])
-            out["share0"].append([r.sub_shares[0] for r in results])
-            out["entropy"].append([r.master_metrics.get("entropy", np.nan) for r in results])
+        results = train_fresh_masters(trainer, trainer.tasks, tasks, iterations, np.random.default_rng(seed),
+                                      envs=cfg.envs_per_group, steps=cfg.rollout_steps,
+                                      random_choice_prob=cfg.random_choice_prob)
     finally:
-        for g in groups:
-            g.close()
         trainer.close()
+    out = {"return": [[r.episode_return_mean for r in row] for row in results],
+           "share0": [[r.sub_shares[0] for r in row] for row in results],
+           "entropy": [[r.master_metrics.get("entropy", np.nan) for r in row] for row in results]}
     return {k: np.asarray(v, dtype=float) for k, v in out.items()}
 
 

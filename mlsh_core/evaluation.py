@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from mlsh_core.group import Group, finish_iterations
+from mlsh_core.group import Group, GroupResult, finish_iterations
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.tasks import TaskDistribution, check_same_spaces
 from mlsh_core.trainer import MetaTrainer
@@ -69,22 +69,35 @@ def evaluate(trainer: MetaTrainer, num_tasks: int = EVAL_TASKS, iterations: int 
         raise ValueError(f"need at least one task and one iteration, got tasks={num_tasks} iterations={iterations}")
     rng = np.random.default_rng(seed)
     sampled = [tasks.sample(rng) for _ in range(num_tasks)]
+    results = train_fresh_masters(trainer, tasks, sampled, iterations, rng, envs=envs, steps=steps,
+                                  random_choice_prob=random_choice_prob)
+    curves = np.array([[r.episode_return_mean for r in row] for row in results], dtype=float).T
+    return EvalResult(tasks.name, sampled, curves, tasks.oracle_return())
+
+
+def train_fresh_masters(trainer: MetaTrainer, tasks: TaskDistribution, task_list: list, iterations: int,
+                        rng: np.random.Generator, *, envs: int, steps: int,
+                        random_choice_prob: float) -> list[list[GroupResult]]:
+    """A fresh master per task of ``task_list`` over the trainer's frozen φ, all tasks in lockstep for
+    ``iterations`` iterations (each group's seed drawn from ``rng``, in task order): each iteration's
+    results, one per task."""
+    cfg = trainer.cfg
     groups = [Group(i, tasks, trainer.make_master, envs=envs, steps_per_iteration=steps,
                     macro_duration=cfg.macro_duration, warmup=iterations, joint=1, first_warmup=iterations,
                     random_choice_prob=random_choice_prob, switch_mode=cfg.switch_mode, gamma=cfg.gamma,
-                    lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False) for i in range(num_tasks)]
-    curves = np.zeros((num_tasks, iterations))
+                    lam=cfg.lam, seed=int(rng.integers(2**31)), new_tasks=False) for i in range(len(task_list))]
+    results = []
     try:
-        for g, task in zip(groups, sampled):
+        for g, task in zip(groups, task_list):
             g.start_task(task)
-        for it in range(iterations):  # all tasks in lockstep, φ frozen (every group stays in warmup)
+        for _ in range(iterations):  # φ frozen: every group stays in warmup
             rollouts = collect_rollouts([g.begin_iteration() for g in groups], trainer.subs, steps=groups[0].steps,
                                         macro_duration=cfg.macro_duration)
-            curves[:, it] = [r.episode_return_mean for r in finish_iterations(groups, rollouts)]
+            results.append(finish_iterations(groups, rollouts))
     finally:
         for g in groups:
             g.close()
-    return EvalResult(tasks.name, sampled, curves, tasks.oracle_return())
+    return results
 
 
 def check_transfer(trainer: MetaTrainer, tasks: TaskDistribution) -> None:

@@ -55,7 +55,8 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
         cfg = RunConfig(task="ant_twowalk", master=args.master, sub=args.sub, seed=args.seed, **changed,
                         total_steps=args.total_steps, groups=args.groups, envs_per_group=args.envs_per_group,
                         rollout_steps=args.rollout_steps, warmup=args.warmup, joint=args.joint,
-                        task_opts=key_values(args.task_opt, "--task-opt"), env_workers=args.env_workers)
+                        task_opts=key_values(args.task_opt, "--task-opt"), env_workers=args.env_workers,
+                        master_obs=args.master_obs or "full")
         trainer = MetaTrainer(cfg, out)
     start, steps0 = time.perf_counter(), trainer.env_steps
     try:
@@ -284,6 +285,8 @@ def main() -> None:
     p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",
                    help="the share of the masters' choices replaced by a random sub-policy (default: the run's, "
                         "0.1 for a new one); a resumed run takes the new value from here on")
+    p.add_argument("--master-obs", choices=("full", "none"), default=None,
+                   help="what a new run's masters observe (default full; a resumed run keeps its own)")
     p.add_argument("--task-sampling", choices=("balanced", "stratified", "independent"), default=None,
                    help="how tasks are dealt to groups (default: the run config's, balanced)")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE",

@@ -25,6 +25,7 @@ from typing import Any, Iterator, Sequence
 
 from mlsh_core import __version__
 from mlsh_core.evaluation import EVAL_TASKS
+from mlsh_core.learner import MASTER_OBS
 from mlsh_core.tasks import PRESETS, SAMPLING_MODES
 from mlsh_core.trainer import ENGINES, RunConfig
 from mlsh_core.views import SWITCH_MODES
@@ -164,6 +165,10 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                      help="balanced: deal tasks from a shuffled deck so groups starting together differ; "
                           "stratified: keep the groups spread evenly over the task's strata all run long "
                           f"(Twowalk: its two edges); independent: i.i.d. (default {_default('task_sampling')})")
+    run.add_argument("--master-obs", choices=MASTER_OBS,
+                     help="what a master observes: full: the env's observation; none: a constant, so each "
+                          "master picks by task alone (a bandit over the sub-policies; for tasks whose "
+                          f"observation does not show the task) (default {_default('master_obs')})")
     run.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
                      help="master option, repeatable (see 'mlsh list --options LEARNER')")
     run.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy option, repeatable")

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import abc
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping, Sequence
 
 import gymnasium as gym
@@ -285,3 +285,62 @@ def check_switch_mode(sub_cls: type[Learner], switch_mode: str) -> None:
     if "advantages" not in spec.view_extras:
         raise ValueError(f"--switch-mode across hands advantages to the sub-policies, but {spec.name!r} does not "
                          f"use them (LearnerSpec.view_extras={spec.view_extras}); use --switch-mode truncate")
+
+
+MASTER_OBS = ("full", "none")  # what a master observes: the env's observation, or nothing (a constant)
+
+
+class BlindMaster(Learner):
+    """A master that observes nothing: ``inner`` (built for a one-dimensional Box) sees a constant 0 in place
+    of every observation, so its choice cannot depend on the state. Its policy is then a bandit over the
+    sub-policies, one per task, which is what a task whose observation does not show the task asks for
+    (Twowalk: the ant's joints do not tell which goal pays). With the full observation, a master fits its
+    first noisy updates to the state and runs both sub-policies on every task.
+
+    Everything else is ``inner``'s: options, parameters, state, RNG, and its ``update_many``, so masters
+    stacked in one call stay stacked."""
+
+    OBS_SPACE = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def __init__(self, inner: Learner, observation_space: gym.Space) -> None:
+        self.inner = inner
+        self.spec = inner.spec  # type: ignore[misc]  # the instance reports the learner it wraps
+        self.observation_space, self.action_space = observation_space, inner.action_space
+        self.context, self.config, self.seed = inner.context, inner.config, inner.seed
+
+    @staticmethod
+    def blind_view(view: "View") -> "View":
+        n = len(view)
+        zeros = np.zeros((n, 1), np.float32)
+        return replace(view, obs=zeros, next_obs=zeros.copy())
+
+    def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        return self.inner.act(np.zeros((len(obs), 1), np.float32), env_ids, training)
+
+    def update(self, view: "View") -> dict[str, float]:
+        return self.inner.update(self.blind_view(view))
+
+    @classmethod
+    def update_many(cls, learners: Sequence[Learner], views: Sequence["View"]) -> list[dict[str, float]]:
+        return update_all([lr.inner for lr in learners], [cls.blind_view(v) for v in views])  # type: ignore[attr-defined]
+
+    def parameters(self) -> dict[str, np.ndarray]:
+        return self.inner.parameters()
+
+    def load_parameters(self, params: Mapping[str, np.ndarray]) -> None:
+        self.inner.load_parameters(params)
+
+    def state(self) -> dict[str, Any]:
+        return self.inner.state()
+
+    def load_state(self, state: Mapping[str, Any]) -> None:
+        self.inner.load_state(state)
+
+    def acting_state(self) -> dict[str, Any]:
+        return self.inner.acting_state()
+
+    def load_acting_state(self, state: Mapping[str, Any]) -> None:
+        self.inner.load_acting_state(state)
+
+    def use_acting_rng(self, rng: Any) -> Any:
+        return self.inner.use_acting_rng(rng)

@@ -26,7 +26,8 @@ import numpy as np
 
 from mlsh_core import checkpoint, registry, rundir, schedule
 from mlsh_core.group import Group, GroupResult, finish_iterations
-from mlsh_core.learner import Learner, LearnerContext, check_learner_fits, check_switch_mode, update_all
+from mlsh_core.learner import (MASTER_OBS, BlindMaster, Learner, LearnerContext, check_learner_fits, check_switch_mode,
+                               update_all)
 from mlsh_core.logs import MetricsCSV, Progress, TensorBoardWriter, format_value, truncate_events
 from mlsh_core.rollout import collect_rollouts
 from mlsh_core.env_workers import EnvWorkers
@@ -58,6 +59,7 @@ class RunConfig:
     switch_mode: str = "truncate"
     stagger: bool = True
     task_sampling: str = "balanced"
+    master_obs: str = "full"  # "none": the master sees a constant, so its choice is one per task (a bandit)
     gamma: float = 0.99  # used by the core only for advantages across switches
     lam: float = 0.98
     checkpoint_every: int = 10
@@ -107,6 +109,8 @@ class RunConfig:
             raise ValueError(f"switch_mode must be one of {', '.join(SWITCH_MODES)}, got {cfg.switch_mode!r}")
         if cfg.task_sampling not in SAMPLING_MODES:
             raise ValueError(f"task_sampling must be one of {', '.join(SAMPLING_MODES)}, got {cfg.task_sampling!r}")
+        if cfg.master_obs not in MASTER_OBS:
+            raise ValueError(f"master_obs must be one of {', '.join(MASTER_OBS)}, got {cfg.master_obs!r}")
         return cfg
 
     def to_json(self) -> dict[str, Any]:
@@ -308,8 +312,10 @@ class MetaTrainer:
 
     def make_master(self, group: int, seed: int) -> Learner:
         context = self._context("master", group, self.cfg.envs_per_group)
-        return self.master_cls(self.obs_space, self.master_space, context,
-                               self.cfg.master_opts, seed)
+        if self.cfg.master_obs == "none":
+            inner = self.master_cls(BlindMaster.OBS_SPACE, self.master_space, context, self.cfg.master_opts, seed)
+            return BlindMaster(inner, self.obs_space)
+        return self.master_cls(self.obs_space, self.master_space, context, self.cfg.master_opts, seed)
 
     def make_sub(self, k: int, seed: int) -> Learner:
         return self.sub_cls(self.obs_space, self.act_space,

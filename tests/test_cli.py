@@ -116,9 +116,9 @@ def test_defaults_and_choices_come_from_run_config():
     args = build_parser().parse_args(["train", "--task", "four_rooms"])
     assert run_config(args) == RunConfig(task="four_rooms")
     args = build_parser().parse_args(["train", "--task", "key_door", "--no-stagger", "--sub-opt", "lr=0.1",
-                                      "--groups", "3", "--switch-mode", "across"])
+                                      "--groups", "3", "--switch-mode", "across", "--master-obs", "none"])
     assert run_config(args) == RunConfig(task="key_door", stagger=False, sub_opts={"lr": 0.1}, groups=3,
-                                         switch_mode="across")
+                                         switch_mode="across", master_obs="none")
     with pytest.raises(SystemExit):  # a choice outside views.SWITCH_MODES is argparse's usage error
         build_parser().parse_args(["train", "--switch-mode", "sideways"])
 

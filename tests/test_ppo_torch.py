@@ -621,3 +621,32 @@ def test_stacked_masters_do_not_depend_on_who_shares_the_call(space: gym.Space) 
             assert_same_arrays(a["optimizer"]["exp_avg_sq"], b["optimizer"]["exp_avg_sq"])
             assert a["optimizer"]["step"] == b["optimizer"]["step"] and a["numpy_rng"] == b["numpy_rng"]
             np.testing.assert_array_equal(a["torch_rng"], b["torch_rng"])
+
+
+def test_blind_masters_ignore_the_observation_and_stay_stacked() -> None:
+    """``--master-obs none``: a master's actions and updates do not depend on the observation, and blind masters
+    updated in one call end where each alone ends."""
+    from mlsh_core.learner import BlindMaster, update_all
+
+    def blind(seed: int) -> BlindMaster:
+        return BlindMaster(make("master", gym.spaces.Discrete(2), {"epochs": 3}, seed=seed,
+                                obs_space=BlindMaster.OBS_SPACE), OBS_SPACE)
+
+    views = [random_view(make("master", gym.spaces.Discrete(2), seed=s), n, seed=s) for s, n in ((1, 120), (2, 70))]
+    other_obs = [dataclasses.replace(v, obs=v.obs * -3 + 1, next_obs=v.next_obs + 5) for v in views]
+    a, b, c = [blind(1), blind(2)], [blind(1), blind(2)], [blind(1), blind(2)]
+    looped = [m.update(v) for m, v in zip(a, views)]
+    stacked = update_all(b, views)
+    moved = update_all(c, other_obs)  # other observations, the same actions and rewards
+    for i in range(2):
+        assert a[i].inner.parameters()["policy.0.weight"].shape[1] == 1
+        for k in looped[i]:
+            np.testing.assert_allclose(stacked[i][k], looped[i][k], rtol=1e-4, atol=1e-5, err_msg=k)
+        np.testing.assert_equal(moved[i], stacked[i])
+        for k, v in a[i].parameters().items():
+            np.testing.assert_allclose(b[i].parameters()[k], v, rtol=0, atol=5e-5, err_msg=k)
+        assert_same_arrays(b[i].parameters(), c[i].parameters())
+    obs = np.random.default_rng(0).normal(size=(50, 6)).astype(np.float32)
+    x, y = blind(3), blind(3)
+    np.testing.assert_array_equal(x.act(obs, np.zeros(50, np.int64), True)[0],
+                                  y.act(obs * 10 - 4, np.zeros(50, np.int64), True)[0])

@@ -197,3 +197,35 @@ def test_stratified_sampling_keeps_every_iterations_groups_spread(monkeypatch):
         assert sorted(r.task % 2 for r in results) == [0, 0, 1, 1]
     assert max(g.task_count for g in t.groups) >= 4
     t.close()
+
+
+def test_master_obs_none_gives_the_masters_a_constant_and_changes_nothing_else(tmp_path):
+    from mlsh_core.learner import BlindMaster
+
+    with pytest.raises(ValueError, match="master_obs must be one of full, none"):
+        MetaTrainer(_cfg(master_obs="joints"))
+    full, blind = MetaTrainer(_cfg()), MetaTrainer(_cfg(master_obs="none"))
+    for _ in range(2):  # W+U = 3: each group's first master, with its views
+        full.step()
+        blind.step()
+    for g_full, g_blind in zip(full.groups, blind.groups):
+        assert isinstance(g_blind.master, BlindMaster) and not isinstance(g_full.master, BlindMaster)
+        assert g_blind.master.observation_space == full.obs_space
+        assert g_blind.master.inner.observation_space.shape == (1,)
+        seen, want = g_blind.master.inner.views[-1], g_full.master.views[-1]
+        assert seen.obs.shape == (len(want), 1) and not seen.obs.any() and not seen.next_obs.any()
+        assert np.abs(want.obs).sum() > 0  # the full master did see the state
+        for name in ("actions", "rewards", "terminated", "ends", "durations", "env_ids"):
+            np.testing.assert_array_equal(getattr(seen, name), getattr(want, name), err_msg=name)
+    full.close()
+    blind.close()
+    # a blind run resumes exactly, as blind
+    whole = MetaTrainer(_cfg(master_obs="none", total_steps=6 * 36), tmp_path / "whole")
+    whole.train()
+    part = MetaTrainer(_cfg(master_obs="none", total_steps=3 * 36), tmp_path / "part")
+    part.train()
+    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
+    assert isinstance(resumed.groups[0].master, BlindMaster)
+    resumed.train()
+    assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
+    np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])

@@ -5,13 +5,17 @@ N) and its training share of random choices, φ frozen, once per ``--variant`` (
 run's own), all variants on the same tasks and master seeds. Prints, per variant, the mean return,
 the master's entropy after its 1st and 10th update, and each task's share of steps on sub-policy 0 over
 the last 5 iterations: what routing a master of those settings gives the sub-policies in training.
+A variant's ``master_obs=full`` or ``master_obs=none`` sets what its masters observe (``--master-obs``),
+whatever the run's masters saw.
 
     python benchmarks/fresh_masters.py --run runs/tw-s0 --task-json '[[2.5, 10], [10, 2.5]]' \\
-        --variant run= --variant paper=clip_coef=0.2,lr=0.01 --variant ent=ent_coef=0.05
+        --variant run= --variant paper=clip_coef=0.2,lr=0.01 --variant ent=ent_coef=0.05 \\
+        --variant blind=master_obs=none
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -23,6 +27,7 @@ import numpy as np  # noqa: E402
 
 from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.evaluation import train_fresh_masters  # noqa: E402
+from mlsh_core.learner import MASTER_OBS  # noqa: E402
 from mlsh_core.trainer import MetaTrainer  # noqa: E402
 
 
@@ -36,10 +41,16 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 def fresh_masters(run: Path, tasks: list, opts: dict, iterations: int, seed: int) -> dict[str, np.ndarray]:
     """(iterations, tasks) arrays of return, share of sub-policy 0 and master entropy after the update."""
+    opts = dict(opts)
+    master_obs = opts.pop("master_obs", None)
+    if master_obs not in (None, *MASTER_OBS):
+        raise SystemExit(f"master_obs must be one of {', '.join(MASTER_OBS)}, got {master_obs!r}")
     base = MetaTrainer.from_checkpoint(run)
     master_opts = {**base.cfg.master_opts, **opts}
     base.close()
     trainer = MetaTrainer.from_checkpoint(run, master_opts=master_opts)
+    if master_obs is not None:  # after loading: the run's own masters were built (and saved) as it ran them
+        trainer.cfg = dataclasses.replace(trainer.cfg, master_obs=master_obs)
     cfg = trainer.cfg
     try:
         results = train_fresh_masters(trainer, trainer.tasks, tasks, iterations, np.random.default_rng(seed),

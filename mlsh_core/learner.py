@@ -294,8 +294,8 @@ class BlindMaster(Learner):
     """A master that observes nothing: ``inner`` (built for a one-dimensional Box) sees a constant 0 in place
     of every observation, so its choice cannot depend on the state. Its policy is then a bandit over the
     sub-policies, one per task, which is what a task whose observation does not show the task asks for
-    (Twowalk: the ant's joints do not tell which goal pays). With the full observation, a master fits its
-    first noisy updates to the state and runs both sub-policies on every task.
+    (Twowalk: the ant's joints do not tell which goal pays; there, masters that saw them fitted their first
+    noisy updates to the state and ran both sub-policies on every task).
 
     Everything else is ``inner``'s: options, parameters, state, RNG, and its ``update_many``, so masters
     stacked in one call stay stacked."""

@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 
 from mlsh_tools import render  # noqa: E402
 from mlsh_core.cli import key_values  # noqa: E402
+from mlsh_core.learner import MASTER_OBS  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 
 
@@ -285,7 +286,7 @@ def main() -> None:
     p.add_argument("--random-choice-prob", type=float, default=None, metavar="P",
                    help="the share of the masters' choices replaced by a random sub-policy (default: the run's, "
                         "0.1 for a new one); a resumed run takes the new value from here on")
-    p.add_argument("--master-obs", choices=("full", "none"), default=None,
+    p.add_argument("--master-obs", choices=MASTER_OBS, default=None,
                    help="what a new run's masters observe (default full; a resumed run keeps its own)")
     p.add_argument("--task-sampling", choices=("balanced", "stratified", "independent"), default=None,
                    help="how tasks are dealt to groups (default: the run config's, balanced)")

@@ -27,7 +27,6 @@ import numpy as np  # noqa: E402
 
 from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.evaluation import train_fresh_masters  # noqa: E402
-from mlsh_core.learner import MASTER_OBS  # noqa: E402
 from mlsh_core.trainer import MetaTrainer  # noqa: E402
 
 
@@ -43,16 +42,14 @@ def fresh_masters(run: Path, tasks: list, opts: dict, iterations: int, seed: int
     """(iterations, tasks) arrays of return, share of sub-policy 0 and master entropy after the update."""
     opts = dict(opts)
     master_obs = opts.pop("master_obs", None)
-    if master_obs not in (None, *MASTER_OBS):
-        raise SystemExit(f"master_obs must be one of {', '.join(MASTER_OBS)}, got {master_obs!r}")
     base = MetaTrainer.from_checkpoint(run)
     master_opts = {**base.cfg.master_opts, **opts}
     base.close()
     trainer = MetaTrainer.from_checkpoint(run, master_opts=master_opts)
-    if master_obs is not None:  # after loading: the run's own masters were built (and saved) as it ran them
-        trainer.cfg = dataclasses.replace(trainer.cfg, master_obs=master_obs)
-    cfg = trainer.cfg
     try:
+        if master_obs is not None:  # after loading: the run's own masters were built (and saved) as it ran them
+            trainer.cfg = dataclasses.replace(trainer.cfg, master_obs=master_obs).resolved(trainer.tasks)  # checks it
+        cfg = trainer.cfg
         results = train_fresh_masters(trainer, trainer.tasks, tasks, iterations, np.random.default_rng(seed),
                                       envs=cfg.envs_per_group, steps=cfg.rollout_steps,
                                       random_choice_prob=cfg.random_choice_prob)

@@ -14,7 +14,10 @@ arithmetic. So the update calls the networks functionally on their parameters (`
 keeps (n, 1) columns (no squeeze views in the graph), leaves the diagnostic entropy out of the graph
 when it is not in the loss, and clips and steps Adam with the ops that ``clip_grad_norm_`` and
 ``Adam.step`` run (``clip_grad_norm``, ``adam_step_fn``): the same numbers, bit for bit, ~30% less
-time per step (tests/test_ppo_torch.py compares it with the plain formulation).
+time per step (tests/test_ppo_torch.py compares it with the plain formulation). The stacked update
+of ``update_many``, which the trainer uses, goes further: it writes the loss's backward out by hand
+(``_stacked_loss_and_grads``), 20-30% less time per update than autograd on these sizes, and is
+tested against autograd's gradients and against ``update``.
 """
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is f
 # master; once the update raises it by > 88, exp overflows float32 and the clipped loss of a negative
 # advantage is inf. Such rows are clipped anyway; the bound changes nothing for |log ratio| < 20.
 LOG_RATIO_BOUND = 20.0
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 class PPOTorch(Learner):
@@ -314,6 +318,7 @@ class PPOTorch(Learner):
         return rows, mask
 
     @staticmethod
+    @torch.no_grad()
     def _update_stacked(group: list["PPOTorch"], prepared: list[tuple], plans: list[tuple[np.ndarray, np.ndarray]]
                         ) -> tuple[list[dict[str, float]], tuple["PPOTorch", list[float]] | None]:
         """The stacked update of ``update_many`` on these learners (one may appear twice: its second copy's
@@ -339,14 +344,10 @@ class PPOTorch(Learner):
         counts = mask.sum(axis=2)  # (L, steps): 0 for a padding step
         valid = counts > 0
 
-        # stacked parameters: one (L, ...) leaf per parameter. Learner j's rows of them are its own tensors in
-        # the fused Adam call, as in its own optimizer; views of one flat leaf would cost each step a
-        # zero-filled gradient of the whole flat leaf per parameter in autograd's slice backward.
+        # stacked parameters: one (L, ...) tensor per parameter. Learner j's rows of them are its own tensors in
+        # the fused Adam call, as in its own optimizer. No autograd: _stacked_loss_and_grads writes the backward out.
         names = list(first.parameters())
-        with torch.no_grad():
-            leaves = [torch.stack([lr._params[i] for lr in group]) for i in range(len(names))]
-        for leaf in leaves:
-            leaf.requires_grad_(True)
+        leaves = [torch.stack([lr._params[i].detach() for lr in group]) for i in range(len(names))]
         adam = [lr._adam_state() for lr in group]
         exp_avg = [torch.from_numpy(np.stack([a["exp_avg"][k] for a in adam]).astype(np.float32, copy=False))
                    for k in names]
@@ -359,8 +360,7 @@ class PPOTorch(Learner):
         log_std = None if first._discrete else leaves[4 * depth]
         beta1, beta2 = first.optimizer.param_groups[0]["betas"]
         lr_value, eps = float(first.config["lr"]), float(first.config["adam_eps"])
-        with torch.no_grad():
-            rows_of = [[leaf[j] for leaf in leaves] for j in range(L)]
+        rows_of = [[leaf[j] for leaf in leaves] for j in range(L)]
         avg_of = [[t[j] for t in exp_avg] for j in range(L)]
         sq_of = [[t[j] for t in exp_avg_sq] for j in range(L)]
         # the minibatches' rows as indices into the (L * width) stacked rows: one index_select per tensor
@@ -384,26 +384,8 @@ class PPOTorch(Learner):
             if hp.minibatch_adv_norm:
                 centred = adv - mean(adv).unsqueeze(1)
                 adv = centred / (mean(centred.square()).sqrt().unsqueeze(1) + 1e-8)
-            head = _bmm_mlp(policy, mb_obs)
-            if first._discrete:
-                log_prob, entropy = categorical_log_prob_entropy(head, mb_actions, bool(hp.ent_coef))
-            else:
-                log_prob, entropy = diag_gaussian_log_prob_entropy(head, log_std.unsqueeze(1), mb_actions,
-                                                                   bool(hp.ent_coef))
-                entropy = entropy.expand_as(log_prob)
-            log_ratio = (log_prob - old_log_prob).clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
-            ratio = log_ratio.exp()
-            policy_loss = mean(torch.max(-adv * ratio, -adv * ratio.clamp(1 - hp.clip, 1 + hp.clip)))
-            new_values = _bmm_mlp(value, mb_obs).squeeze(-1)
-            errors = (new_values - returns).square()
-            if hp.clip_vloss:
-                clipped = old_values + (new_values - old_values).clamp(-hp.clip, hp.clip)
-                errors = torch.max(errors, (clipped - returns).square())
-            value_loss = 0.5 * mean(errors)
-            entropy = mean(entropy)
-            loss = policy_loss + hp.vf_coef * value_loss
-            if hp.ent_coef:
-                loss = loss - hp.ent_coef * entropy
+            (loss, policy_loss, value_loss, entropy, ratio, log_ratio), grads = _stacked_loss_and_grads(
+                policy, value, log_std, mb_obs, mb_actions, old_log_prob, old_values, adv, returns, m, count, hp)
             finite = torch.isfinite(loss).tolist()
             for j in list(active):
                 if not finite[j]:
@@ -413,30 +395,25 @@ class PPOTorch(Learner):
                         failure = (group[j], [loss[j].item(), policy_loss[j].item(), value_loss[j].item()])
             if not active:
                 continue
-            for leaf in leaves:
-                leaf.grad = None
-            torch.where(torch.isfinite(loss), loss, torch.zeros_like(loss)).sum().backward()
-            with torch.no_grad():
-                grads = [leaf.grad if leaf.grad is not None else torch.zeros_like(leaf) for leaf in leaves]
-                if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm on its own parameters
-                    norms = torch.stack([torch.linalg.vector_norm(g.reshape(L, -1), 2.0, dim=1) for g in grads], 1)
-                    total = torch.linalg.vector_norm(norms, 2.0, dim=1)
-                    coef = torch.clamp((total + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0)
-                    torch._foreach_mul_(grads, [coef.view((L,) + (1,) * (g.dim() - 1)) for g in grads])
-                steps_active = [step_counts[j] for j in active]
-                torch._foreach_add_(steps_active, 1)
-                n_params = len(leaves)
-                torch._fused_adam_([p for j in active for p in rows_of[j]], [g[j] for j in active for g in grads],
-                                   [t for j in active for t in avg_of[j]], [t for j in active for t in sq_of[j]], [],
-                                   [step_counts[j] for j in active for _ in range(n_params)], amsgrad=False,
-                                   lr=lr_value, beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
-                                   maximize=False, grad_scale=None, found_inf=None)
-                record[s] = torch.stack([policy_loss, value_loss, entropy, ((ratio - 1) - log_ratio).mul(m).sum(1),
-                                         ((ratio - 1).abs() > hp.clip).float().mul(m).sum(1), m.sum(1)])
-                for j in range(L):
-                    if j not in active:
-                        record[s, :, j] = 0.0
-                        valid[j, s] = False
+            if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm on its own parameters
+                norms = torch.stack([torch.linalg.vector_norm(g.reshape(L, -1), 2.0, dim=1) for g in grads], 1)
+                total = torch.linalg.vector_norm(norms, 2.0, dim=1)
+                coef = torch.clamp((total + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0)
+                torch._foreach_mul_(grads, [coef.view((L,) + (1,) * (g.dim() - 1)) for g in grads])
+            steps_active = [step_counts[j] for j in active]
+            torch._foreach_add_(steps_active, 1)
+            n_params = len(leaves)
+            torch._fused_adam_([p for j in active for p in rows_of[j]], [g[j] for j in active for g in grads],
+                               [t for j in active for t in avg_of[j]], [t for j in active for t in sq_of[j]], [],
+                               [step_counts[j] for j in active for _ in range(n_params)], amsgrad=False,
+                               lr=lr_value, beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
+                               maximize=False, grad_scale=None, found_inf=None)
+            record[s] = torch.stack([policy_loss, value_loss, entropy, ((ratio - 1) - log_ratio).mul(m).sum(1),
+                                     ((ratio - 1).abs() > hp.clip).float().mul(m).sum(1), m.sum(1)])
+            for j in range(L):
+                if j not in active:
+                    record[s, :, j] = 0.0
+                    valid[j, s] = False
 
         stats = record.numpy().astype(np.float64)
 
@@ -549,12 +526,100 @@ class PPOTorch(Learner):
             group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
 
 
-def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor) -> torch.Tensor:
-    """``mlp_forward`` of L stacked MLPs at once: x (L, rows, in), weights (L, out, in), biases (L, out)."""
+def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
+             inputs: list[torch.Tensor] | None = None) -> torch.Tensor:
+    """``mlp_forward`` of L stacked MLPs at once: x (L, rows, in), weights (L, out, in), biases (L, out).
+    ``inputs``: a list that receives each layer's input, for ``_bmm_mlp_backward``."""
     *hidden, (w_out, b_out) = layers
     for w, b in hidden:
+        if inputs is not None:
+            inputs.append(x)
         x = torch.tanh(torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
+    if inputs is not None:
+        inputs.append(x)
     return torch.baddbmm(b_out.unsqueeze(1), x, w_out.transpose(1, 2))
+
+
+def _bmm_mlp_backward(layers: list[tuple[torch.Tensor, torch.Tensor]], inputs: list[torch.Tensor],
+                      grad: torch.Tensor) -> list[torch.Tensor]:
+    """The gradients [w0, b0, w1, b1, ...] of a ``_bmm_mlp`` from ``grad``, d loss / d its output (L, rows, out)."""
+    grads: list[torch.Tensor] = []
+    for i in range(len(layers) - 1, -1, -1):
+        grads += [torch.bmm(grad.transpose(1, 2), inputs[i]), grad.sum(1)][::-1]
+        if i:  # inputs[i] is layer i-1's tanh output
+            grad = torch.ops.aten.tanh_backward(torch.bmm(grad, layers[i][0]), inputs[i])
+    return grads[::-1]
+
+
+def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
+                            value: list[tuple[torch.Tensor, torch.Tensor]], log_std: torch.Tensor | None,
+                            obs: torch.Tensor, actions: torch.Tensor, old_log_prob: torch.Tensor,
+                            old_values: torch.Tensor, adv: torch.Tensor, returns: torch.Tensor, m: torch.Tensor,
+                            count: torch.Tensor, hp: _Hyper) -> tuple[tuple[torch.Tensor, ...], list[torch.Tensor]]:
+    """The stacked minibatch loss of L learners and its gradients, written out instead of taken by autograd.
+
+    The same loss as ``_minibatch_step`` (each learner's masked mean over its m rows), and what autograd's
+    backward of it gives to float32 rounding (tests/test_ppo_torch.py): autograd's graph of ~40 nodes
+    per step costs more than its arithmetic on these small tensors. Returns (loss, policy loss, value
+    loss, entropy, ratio, log ratio), each per learner or per row, and the gradients in the order of
+    the stacked leaves: policy layers' (w, b), value layers' (w, b), then log_std for a Gaussian.
+    """
+    weight = m / count.unsqueeze(1)  # d (masked mean) / d row
+    p_in: list[torch.Tensor] = []
+    head = _bmm_mlp(policy, obs, p_in)
+    if log_std is None:
+        log_p = torch.log_softmax(head, dim=-1)
+        log_prob = log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        p = log_p.exp()
+        entropy_rows = -(p * log_p).sum(-1)
+    else:
+        inv_std = torch.exp(-log_std).unsqueeze(1)
+        z = (actions - head) * inv_std
+        log_prob = (-0.5 * z.square() - log_std.unsqueeze(1) - _HALF_LOG_2PI).sum(-1)
+        entropy_rows = (0.5 + _HALF_LOG_2PI + log_std).sum(-1, keepdim=True).expand_as(log_prob)
+    diff = log_prob - old_log_prob
+    log_ratio = diff.clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
+    ratio = log_ratio.exp()
+    unclipped, clipped = -adv * ratio, -adv * ratio.clamp(1 - hp.clip, 1 + hp.clip)
+    policy_loss = (torch.max(unclipped, clipped) * weight).sum(1)
+    # d/d ratio of max(unclipped, clipped): -adv where the unclipped term is taken or the clamp is inactive
+    # (there the two are equal, and torch.max's backward halves the gradient between them), else 0
+    live = ((ratio >= 1 - hp.clip) & (ratio <= 1 + hp.clip)) | (unclipped > clipped)
+    live &= (diff >= -LOG_RATIO_BOUND) & (diff <= LOG_RATIO_BOUND)
+    d_log_prob = torch.where(live, -adv * ratio * weight, 0.0)  # d loss / d log_prob
+
+    v_in: list[torch.Tensor] = []
+    new_values = _bmm_mlp(value, obs, v_in).squeeze(-1)
+    errors = (new_values - returns).square()
+    if hp.clip_vloss:
+        delta = new_values - old_values
+        clipped_errors = (old_values + delta.clamp(-hp.clip, hp.clip) - returns).square()
+        value_live = ((delta >= -hp.clip) & (delta <= hp.clip)) | (errors > clipped_errors)
+        errors = torch.max(errors, clipped_errors)
+        d_values = torch.where(value_live, (new_values - returns) * weight * hp.vf_coef, 0.0)
+    else:
+        d_values = (new_values - returns) * weight * hp.vf_coef  # d (vf_coef * 0.5 * mean(e^2)) / d v
+    value_loss = 0.5 * (errors * weight).sum(1)
+    entropy = (entropy_rows * weight).sum(1)
+    loss = policy_loss + hp.vf_coef * value_loss
+    if hp.ent_coef:
+        loss = loss - hp.ent_coef * entropy
+
+    grad_log_std = None
+    if log_std is None:  # d log π(a) / d logits = onehot(a) - p;  d (-c H) / d logits = c p (log p + H)
+        grad_head = torch.zeros_like(head).scatter_(-1, actions.unsqueeze(-1), 1.0).sub_(p)
+        grad_head.mul_(d_log_prob.unsqueeze(-1))
+        if hp.ent_coef:
+            grad_head += (hp.ent_coef * weight).unsqueeze(-1) * p * (log_p + entropy_rows.unsqueeze(-1))
+    else:  # d log π(a) / d mean = z / std;  d / d log_std = z^2 - 1;  d (-c H) / d log_std = -c
+        grad_head = z * inv_std * d_log_prob.unsqueeze(-1)
+        grad_log_std = ((z.square() - 1) * d_log_prob.unsqueeze(-1)).sum(1)
+        if hp.ent_coef:
+            grad_log_std = grad_log_std - hp.ent_coef * weight.sum(1, keepdim=True)
+    grads = _bmm_mlp_backward(policy, p_in, grad_head) + _bmm_mlp_backward(value, v_in, d_values.unsqueeze(-1))
+    if grad_log_std is not None:
+        grads.append(grad_log_std)
+    return (loss, policy_loss, value_loss, entropy, ratio, log_ratio), grads
 
 
 class _Hyper(NamedTuple):

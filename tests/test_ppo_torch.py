@@ -595,6 +595,65 @@ def test_update_many_equals_the_loop(role: str, space: gym.Space, config: dict) 
     assert_same_arrays(batched[1].parameters(), before)
 
 
+@pytest.mark.parametrize("discrete", [True, False], ids=["discrete", "gaussian"])
+@pytest.mark.parametrize("ent_coef,clip_vloss", [(0.0, True), (0.05, False)], ids=["plain", "entropy-noclip"])
+def test_stacked_gradients_equal_autograd(discrete: bool, ent_coef: float, clip_vloss: bool) -> None:
+    """The stacked update's hand-written gradients equal autograd's backward of the same loss, with ratios
+    and values on both sides of the clip, log ratios past LOG_RATIO_BOUND, and masked padding rows."""
+    L, n, dim, k = 3, 40, 5, 4
+    g = torch.Generator().manual_seed(0)
+
+    def layers(out: int) -> list:
+        sizes = [dim, 16, 16, out]
+        return [((torch.randn(L, o, i, generator=g) * 0.5).requires_grad_(), (torch.randn(L, o, generator=g) * 0.1)
+                 .requires_grad_()) for i, o in zip(sizes, sizes[1:])]
+    policy, value = layers(k), layers(1)
+    log_std = None if discrete else (torch.randn(L, k, generator=g) * 0.3).requires_grad_()
+    obs = torch.randn(L, n, dim, generator=g)
+    actions = torch.randint(0, k, (L, n), generator=g) if discrete else torch.randn(L, n, k, generator=g)
+    with torch.no_grad():  # old log-probs near the current ones: ratios on both sides of the clip
+        head = ppo_module._bmm_mlp(policy, obs)
+        current = (bt.categorical_log_prob_entropy(head, actions) if discrete else
+                   bt.diag_gaussian_log_prob_entropy(head, log_std.unsqueeze(1), actions))[0]
+    old_log_prob = current + torch.randn(L, n, generator=g) * 0.3
+    old_log_prob[:, :3] += 30.0  # log ratio below -LOG_RATIO_BOUND: no gradient through the bound
+    old_values, adv, returns = (torch.randn(L, n, generator=g) for _ in range(3))
+    m = torch.ones(L, n)
+    m[1, 25:] = 0.0  # a shorter view's padding
+    count = m.sum(1).clamp(min=1.0)
+    hp = ppo_module._Hyper(clip=0.2, ent_coef=ent_coef, vf_coef=0.5, max_grad_norm=0.5, clip_vloss=clip_vloss,
+                           minibatch_adv_norm=False)
+    leaves = [t for pair in policy + value for t in pair] + ([] if discrete else [log_std])
+    with torch.no_grad():
+        (loss, *_), grads = ppo_module._stacked_loss_and_grads(policy, value, log_std, obs, actions, old_log_prob,
+                                                                old_values, adv, returns, m, count, hp)
+
+    def mean(x: torch.Tensor) -> torch.Tensor:
+        return (x * m).sum(1) / count
+    head = ppo_module._bmm_mlp(policy, obs)
+    if discrete:
+        log_prob, entropy = bt.categorical_log_prob_entropy(head, actions)
+    else:
+        log_prob, entropy = bt.diag_gaussian_log_prob_entropy(head, log_std.unsqueeze(1), actions)
+    log_ratio = (log_prob - old_log_prob).clamp(-ppo_module.LOG_RATIO_BOUND, ppo_module.LOG_RATIO_BOUND)
+    ratio = log_ratio.exp()
+    assert ((ratio - 1).abs() > 0.2).any() and ((ratio - 1).abs() < 0.2).any()
+    want = mean(torch.max(-adv * ratio, -adv * ratio.clamp(0.8, 1.2)))
+    new_values = ppo_module._bmm_mlp(value, obs).squeeze(-1)
+    errors = (new_values - returns).square()
+    if clip_vloss:
+        assert ((new_values - old_values).abs() > 0.2).any()
+        clipped = old_values + (new_values - old_values).clamp(-0.2, 0.2)
+        errors = torch.max(errors, (clipped - returns).square())
+    want = want + 0.5 * 0.5 * mean(errors) - ent_coef * mean(entropy)
+    want.sum().backward()
+    np.testing.assert_allclose(loss.numpy(), want.detach().numpy(), rtol=1e-5, atol=1e-6)
+    assert len(grads) == len(leaves)
+    for i, (got, leaf) in enumerate(zip(grads, leaves)):
+        assert got.shape == leaf.shape
+        np.testing.assert_allclose(got.numpy(), leaf.grad.numpy(), rtol=1e-4, atol=1e-6, err_msg=f"leaf {i}")
+
+
 @pytest.mark.parametrize("space", [gym.spaces.Discrete(2), gym.spaces.Discrete(5)], ids=["2-subs", "5-subs"])
 def test_stacked_masters_do_not_depend_on_who_shares_the_call(space: gym.Space) -> None:
     """Masters updated all in one call, each alone, or split in two calls (as the Ray engine's workers split

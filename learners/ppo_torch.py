@@ -16,8 +16,9 @@ when it is not in the loss, and clips and steps Adam with the ops that ``clip_gr
 ``Adam.step`` run (``clip_grad_norm``, ``adam_step_fn``): the same numbers, bit for bit, ~30% less
 time per step (tests/test_ppo_torch.py compares it with the plain formulation). The stacked update
 of ``update_many``, which the trainer uses, goes further: it writes the loss's backward out by hand
-(``_stacked_loss_and_grads``), 20-30% less time per update than autograd on these sizes, and is
-tested against autograd's gradients and against ``update``.
+(``_stacked_loss_and_grads``) and takes tanh as 2 sigmoid(2a) - 1, which torch computes 3x faster:
+together 30-50% less time per update on these sizes. It is tested against autograd's gradients of the
+plain formulation and against ``update``.
 """
 from __future__ import annotations
 
@@ -534,7 +535,10 @@ def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
     for w, b in hidden:
         if inputs is not None:
             inputs.append(x)
-        x = torch.tanh(torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2)))
+        # tanh(a) = 2 sigmoid(2a) - 1, in place on 2a from the matmul itself: torch's float32 tanh takes
+        # ~7 ns per element on the CPUs measured here, its sigmoid ~2 (the two differ by < 2e-7)
+        x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2), beta=2.0, alpha=2.0)
+        x = torch.sigmoid(x, out=x).mul_(2.0).sub_(1.0)
     if inputs is not None:
         inputs.append(x)
     return torch.baddbmm(b_out.unsqueeze(1), x, w_out.transpose(1, 2))

@@ -630,7 +630,13 @@ def test_stacked_gradients_equal_autograd(discrete: bool, ent_coef: float, clip_
 
     def mean(x: torch.Tensor) -> torch.Tensor:
         return (x * m).sum(1) / count
-    head = ppo_module._bmm_mlp(policy, obs)
+
+    def forward(layers: list, x: torch.Tensor) -> torch.Tensor:  # the plain formulation, for autograd
+        for i, (w, b) in enumerate(layers):
+            x = torch.baddbmm(b.unsqueeze(1), x, w.transpose(1, 2))
+            x = torch.tanh(x) if i < len(layers) - 1 else x
+        return x
+    head = forward(policy, obs)
     if discrete:
         log_prob, entropy = bt.categorical_log_prob_entropy(head, actions)
     else:
@@ -639,7 +645,7 @@ def test_stacked_gradients_equal_autograd(discrete: bool, ent_coef: float, clip_
     ratio = log_ratio.exp()
     assert ((ratio - 1).abs() > 0.2).any() and ((ratio - 1).abs() < 0.2).any()
     want = mean(torch.max(-adv * ratio, -adv * ratio.clamp(0.8, 1.2)))
-    new_values = ppo_module._bmm_mlp(value, obs).squeeze(-1)
+    new_values = forward(value, obs).squeeze(-1)
     errors = (new_values - returns).square()
     if clip_vloss:
         assert ((new_values - old_values).abs() > 0.2).any()

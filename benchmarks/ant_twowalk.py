@@ -7,6 +7,7 @@ master. Prints a table (mean displacement vector, its length and angle, the spre
 cosine between the sub-policies' mean vectors, and draws them.
 
     python benchmarks/ant_twowalk.py --total-steps 3000000 --out runs/ant_twowalk-bench
+    python benchmarks/ant_twowalk.py --total-steps 20000000 --minutes 60 ...   # a wall-clock budget
     python benchmarks/ant_twowalk.py --analyse-only --out runs/ant_twowalk-bench   # an existing run
     python benchmarks/ant_twowalk.py --task-opt observe_xy=true ...   # the torso's xy observed
     python benchmarks/ant_twowalk.py --compare runs/tw-s0 runs/tw-s1 runs/tw-s2 --figure docs/x.png
@@ -60,8 +61,14 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
                         master_obs=args.master_obs or "full")
         trainer = MetaTrainer(cfg, out)
     start, steps0 = time.perf_counter(), trainer.env_steps
+    last = [start]
+
+    def out_of_time(_rows: list) -> bool:  # stop before an iteration as long as the last would end past the budget
+        now = time.perf_counter()
+        took, last[0] = now - last[0], now
+        return args.minutes is not None and now - start + took > 60.0 * args.minutes
     try:
-        trainer.train()
+        trainer.train(out_of_time)
     finally:
         trainer.close()
     return time.perf_counter() - start, trainer.env_steps, trainer.env_steps - steps0
@@ -270,6 +277,9 @@ def main() -> None:
     p.add_argument("--max-degrees", type=float, default=25.0)
     p.add_argument("--out", default="runs/ant_twowalk-bench")
     p.add_argument("--total-steps", type=int, default=3_000_000)
+    p.add_argument("--minutes", type=float, default=None,
+                   help="also stop training where the next iteration would end past this many minutes of this "
+                        "call's wall clock (the steps stay capped by --total-steps)")
     p.add_argument("--master", default="ppo-torch")
     p.add_argument("--sub", default="ppo-torch")
     p.add_argument("--seed", type=int, default=0)

@@ -13,8 +13,9 @@ A master update is ~30 minibatch steps on ~64 rows, where torch's per-call Pytho
 arithmetic. So the update calls the networks functionally on their parameters (``mlp_forward``),
 keeps (n, 1) columns (no squeeze views in the graph), leaves the diagnostic entropy out of the graph
 when it is not in the loss, and clips and steps Adam with the ops that ``clip_grad_norm_`` and
-``Adam.step`` run (``clip_grad_norm``, ``adam_step_fn``): the same numbers, bit for bit, ~30% less
-time per step (tests/test_ppo_torch.py compares it with the plain formulation). The stacked update
+``Adam(fused=True).step`` run (``clip_grad_norm``, ``FusedAdam``, which also spares every process the
+2-3 s import of ``torch._dynamo`` that torch.optim's first call makes): the same numbers, bit for bit,
+~30% less time per step (tests/test_ppo_torch.py compares it with the plain formulation). The stacked update
 of ``update_many``, which the trainer uses, goes further: it writes the loss's backward out by hand
 (``_stacked_loss_and_grads``) and takes tanh as 2 sigmoid(2a) - 1, which torch computes 3x faster:
 together 30-50% less time per update on these sizes. It is tested against autograd's gradients of the
@@ -32,12 +33,11 @@ import torch
 from torch import nn
 
 from mlsh_backends.common import policy_head_gain
-from mlsh_backends.torch import (RunningMeanStd, adam_step_fn, categorical_log_prob_entropy, categorical_sample_numpy,
+from mlsh_backends.torch import (FusedAdam, RunningMeanStd, categorical_log_prob_entropy, categorical_sample_numpy,
                             clip_grad_norm, configure_threads, derive_seeds, diag_gaussian_log_prob_entropy,
                             diag_gaussian_sample_numpy, generator_state_from_numpy, generator_state_to_numpy,
                             make_generator, mlp, mlp_forward, mlp_layers, mlp_numpy_layers, module_to_numpy,
-                            numpy_mlp_forward, numpy_to_module, optimizer_state_from_numpy,
-                            optimizer_state_to_numpy, stack_mlps_numpy, to_numpy, to_tensor)
+                            numpy_mlp_forward, numpy_to_module, stack_mlps_numpy, to_numpy, to_tensor)
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
 from mlsh_core.views import View
 from mlsh_learners import ppo_common
@@ -98,8 +98,8 @@ class PPOTorch(Learner):
         if not self._discrete:
             self.log_std = nn.Parameter(torch.full((num_outputs,), float(cfg["init_log_std"])))
             self._params.append(self.log_std)
-        # fused=True: one kernel for all parameters; the fastest Adam on CPU for these tiny tensors
-        self.optimizer = torch.optim.Adam(self._params, lr=float(cfg["lr"]), eps=float(cfg["adam_eps"]), fused=True)
+        # Adam(fused=True): one kernel for all parameters, the fastest Adam on CPU for these tiny tensors
+        self.optimizer = FusedAdam(self._params, lr=float(cfg["lr"]), eps=float(cfg["adam_eps"]))
 
         self._hp = _Hyper(clip=float(cfg["clip_coef"]), ent_coef=float(cfg["ent_coef"]), vf_coef=float(cfg["vf_coef"]),
                           max_grad_norm=float(cfg["max_grad_norm"]), clip_vloss=bool(cfg["clip_vloss"]),
@@ -174,7 +174,7 @@ class PPOTorch(Learner):
             return {}
         obs, actions, per_row, values, returns = self._prepare(view)
         bounds = ppo_common.minibatch_bounds(self.config, n).tolist()
-        optimizer_step = adam_step_fn(self.optimizer)
+        optimizer_step = self.optimizer.step
         # Diagnostics stay detached tensors until the end (one conversion for all steps, not three per step).
         losses: list[torch.Tensor] = []
         ratios: list[torch.Tensor] = []
@@ -247,7 +247,7 @@ class PPOTorch(Learner):
         loss.backward()
         if hp.max_grad_norm > 0:  # clip_grad_norm_(params, max_grad_norm, foreach=True), the same ops
             clip_grad_norm([p.grad for p in self._params if p.grad is not None], hp.max_grad_norm)
-        optimizer_step()  # optimizer.step(), the same fused Adam kernel
+        optimizer_step()  # Adam(fused=True).step(), the same fused Adam kernel
         return policy_loss.detach(), value_loss.detach(), entropy.detach(), ratio.detach(), log_ratio.detach()
 
     # ------------------------------------------------------------------------------------------ update_many
@@ -359,7 +359,7 @@ class PPOTorch(Learner):
         policy = [(leaves[2 * i], leaves[2 * i + 1]) for i in range(depth)]
         value = [(leaves[2 * (depth + i)], leaves[2 * (depth + i) + 1]) for i in range(depth)]
         log_std = None if first._discrete else leaves[4 * depth]
-        beta1, beta2 = first.optimizer.param_groups[0]["betas"]
+        beta1, beta2 = first.optimizer.betas
         lr_value, eps = float(first.config["lr"]), float(first.config["adam_eps"])
         rows_of = [[leaf[j] for leaf in leaves] for j in range(L)]
         avg_of = [[t[j] for t in exp_avg] for j in range(L)]
@@ -505,26 +505,16 @@ class PPOTorch(Learner):
             generator_state_from_numpy(self._shuffle, state["torch_rng"])
 
     def _adam_state(self) -> dict[str, Any]:
-        """torch's Adam state (moments by parameter index) in the named layout."""
-        params = self.parameters()
-        saved = optimizer_state_to_numpy(self.optimizer)["state"]
-        if not saved:  # never stepped
-            zeros = {k: np.zeros_like(v) for k, v in params.items()}
-            return ppo_common.adam_state(0, zeros, zeros)
-        names = list(params)
-        return ppo_common.adam_state(int(np.asarray(saved["0"]["step"])),
-                                     {k: saved[str(i)]["exp_avg"] for i, k in enumerate(names)},
-                                     {k: saved[str(i)]["exp_avg_sq"] for i, k in enumerate(names)})
+        """The Adam state (step count, moments by parameter name) in ``ppo_common``'s layout."""
+        step, exp_avg, exp_avg_sq = self.optimizer.state()
+        names = list(self.parameters())
+        return ppo_common.adam_state(step, dict(zip(names, exp_avg)), dict(zip(names, exp_avg_sq)))
 
     def _load_adam_state(self, named: Mapping[str, Any]) -> None:
-        current = optimizer_state_to_numpy(self.optimizer)
-        step = int(named["step"])
-        indexed = {} if step == 0 else {
-            str(i): {"step": np.array(float(step), np.float32), "exp_avg": named["exp_avg"][k],
-                     "exp_avg_sq": named["exp_avg_sq"][k]} for i, k in enumerate(self.parameters())}
-        optimizer_state_from_numpy(self.optimizer, {"state": indexed, "param_groups": current["param_groups"]})
-        for group in self.optimizer.param_groups:
-            group["lr"], group["eps"] = float(self.config["lr"]), float(self.config["adam_eps"])
+        names = list(self.parameters())
+        self.optimizer.load_state(int(named["step"]), [named["exp_avg"][k] for k in names],
+                                  [named["exp_avg_sq"][k] for k in names])
+        self.optimizer.lr, self.optimizer.eps = float(self.config["lr"]), float(self.config["adam_eps"])
 
 
 def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,

@@ -327,7 +327,7 @@ def test_given_advantages_and_returns_are_used() -> None:
 def test_minibatch_count(role: str, n: int, steps_per_epoch: int) -> None:
     learner = make(role, config={"epochs": 2})
     learner.update(random_view(learner, n))
-    steps = {float(s["step"]) for s in learner.optimizer.state.values()}
+    steps = {float(t) for t in learner.optimizer.steps}
     assert steps == {2.0 * steps_per_epoch}
 
 
@@ -383,37 +383,61 @@ def test_clip_grad_norm_matches_torch_bit_for_bit(max_norm: float) -> None:
     assert all(torch.equal(a, p.grad) for a, p in zip(ours, params))
 
 
-def test_adam_step_fn_matches_optimizer_step_and_its_state() -> None:
+def test_fused_adam_matches_torch_adam_and_its_state() -> None:
+    """FusedAdam steps as torch.optim.Adam(fused=True), bit for bit, across a resume from its state, and skips
+    parameters without a gradient as Adam does."""
     rng = np.random.default_rng(0)
     shapes = [(8, 6), (8,), (2, 8), (2,)]
     init = [rng.normal(size=s).astype(np.float32) for s in shapes]
 
-    def make_opt():
-        params = [torch.nn.Parameter(torch.as_tensor(a.copy())) for a in init]
-        return params, torch.optim.Adam(params, lr=0.01, eps=1e-5, fused=True)
-
-    (pa, oa), (pb, ob) = make_opt(), make_opt()
-    step_b = bt.adam_step_fn(ob)  # its first call creates the state through optimizer.step()
+    def params() -> list[torch.nn.Parameter]:
+        return [torch.nn.Parameter(torch.as_tensor(a.copy())) for a in init]
+    pa, pb = params(), params()
+    oa, ob = torch.optim.Adam(pa, lr=0.01, eps=1e-5, fused=True), bt.FusedAdam(pb, lr=0.01, eps=1e-5)
     for i in range(6):
-        if i == 3:  # a resume: fresh optimizer from the state, a fresh step function
-            state = copy.deepcopy(ob.state_dict())
+        if i == 3:  # a resume: a fresh optimizer loaded from the state
+            state = ob.state()
             pb = [torch.nn.Parameter(p.detach().clone()) for p in pb]
-            ob = torch.optim.Adam(pb, lr=0.01, eps=1e-5, fused=True)
-            ob.load_state_dict(state)
-            step_b = bt.adam_step_fn(ob)
+            ob = bt.FusedAdam(pb, lr=0.01, eps=1e-5)
+            ob.load_state(*state)
         grads = [rng.normal(size=s).astype(np.float32) for s in shapes]
-        for p, q, g in zip(pa, pb, grads):
-            p.grad, q.grad = torch.as_tensor(g.copy()), torch.as_tensor(g.copy())
+        for j, (p, q, g) in enumerate(zip(pa, pb, grads)):
+            p.grad, q.grad = (None, None) if (i == 4 and j == 1) else (torch.as_tensor(g.copy()), torch.as_tensor(g))
         oa.step()
-        step_b()
+        ob.step()
         assert all(torch.equal(p, q) for p, q in zip(pa, pb)), f"step {i}"
-    sa, sb = oa.state_dict()["state"], ob.state_dict()["state"]
-    assert sa.keys() == sb.keys()
-    for i in sa:
-        assert all(torch.equal(sa[i][k], sb[i][k]) for k in ("step", "exp_avg", "exp_avg_sq"))
-    # anything unusual goes through optimizer.step()
-    other = torch.optim.Adam([torch.nn.Parameter(torch.zeros(2))], lr=0.01)  # not fused
-    assert bt.adam_step_fn(other) == other.step
+    sa = oa.state_dict()["state"]
+    for j in range(len(shapes)):
+        assert torch.equal(sa[j]["step"], ob.steps[j]) and sa[j]["step"].dtype == ob.steps[j].dtype
+        assert torch.equal(sa[j]["exp_avg"], ob.exp_avg[j]) and torch.equal(sa[j]["exp_avg_sq"], ob.exp_avg_sq[j])
+    with pytest.raises(ValueError, match="shape"):
+        ob.load_state(1, [np.zeros(3)] * 4, [np.zeros(3)] * 4)
+    with pytest.raises(ValueError, match="CPU float32"):
+        bt.FusedAdam([torch.zeros(2, dtype=torch.float64)], lr=0.01)
+
+
+def test_ppo_torch_never_imports_torch_dynamo() -> None:
+    """torch.optim's first call imports torch._dynamo (2-3 s); a whole ppo-torch update and resume must not."""
+    import subprocess
+    import sys
+    code = ("import sys, numpy as np, gymnasium as gym\n"
+            "from mlsh_learners.ppo_torch import PPOTorch\n"
+            "from mlsh_core.learner import LearnerContext\n"
+            "from mlsh_core.views import View\n"
+            "ctx = LearnerContext(role='sub', index=0, num_envs=4, macro_duration=10, warmup=1, joint=1, "
+            "rollout_steps=64)\n"
+            "obs_space = gym.spaces.Box(-1, 1, (3,), np.float32)\n"
+            "a = PPOTorch(obs_space, gym.spaces.Discrete(2), ctx, {}, 0)\n"
+            "o = np.zeros((64, 3), np.float32)\n"
+            "acts, _ = a.act(o, np.zeros(64, np.int64), True)\n"
+            "ends = np.zeros(64, bool); ends[-1] = True\n"
+            "v = View(obs=o, actions=acts, rewards=np.ones(64, np.float32), next_obs=o, terminated=ends, ends=ends, "
+            "durations=np.ones(64, np.int64), env_ids=np.zeros(64, np.int64))\n"
+            "a.update(v); PPOTorch.update_many([a, a], [v, v]); a.load_state(a.state())\n"
+            "print('torch._dynamo' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "False"
 
 
 def test_keepdim_and_detached_entropy_give_the_same_numbers() -> None:
@@ -440,7 +464,7 @@ def test_keepdim_and_detached_entropy_give_the_same_numbers() -> None:
     (gym.spaces.Box(-1, 1, (2,)), {"minibatch_size": 16}),
 ])
 def test_update_equals_the_plain_torch_formulation(monkeypatch, action_space: gym.Space, config: dict) -> None:
-    """The same update with nn.Module calls, nn.utils.clip_grad_norm_ and optimizer.step(): bit for bit."""
+    """The same update with nn.Module calls, nn.utils.clip_grad_norm_ and torch.optim.Adam: bit for bit."""
     fast, plain = make("sub", action_space, config=config, seed=3), make("sub", action_space, config=config, seed=3)
     view = random_view(fast, 150)
     random_view(plain, 150)
@@ -450,14 +474,15 @@ def test_update_equals_the_plain_torch_formulation(monkeypatch, action_space: gy
         m.setattr(ppo_module, "mlp_forward", lambda layers, x: modules[id(layers[0][0])](x))
         m.setattr(ppo_module, "clip_grad_norm",
                   lambda grads, max_norm: torch.nn.utils.clip_grad_norm_(plain._params, max_norm, foreach=True))
-        m.setattr(ppo_module, "adam_step_fn", lambda optimizer: optimizer.step)
+        torch_adam = torch.optim.Adam(plain._params, lr=plain.optimizer.lr, eps=plain.optimizer.eps, fused=True)
+        m.setattr(plain.optimizer, "step", torch_adam.step)
         reference = [plain.update(view) for _ in range(2)]
     assert stats == reference
     assert_same_arrays(fast.parameters(), plain.parameters())
-    sa, sb = fast.state()["optimizer"], plain.state()["optimizer"]
-    assert sa["step"] == sb["step"] > 0
+    sa, sb = fast.state()["optimizer"], torch_adam.state_dict()["state"]
+    assert sa["step"] == int(sb[0]["step"]) > 0
     for moment in ("exp_avg", "exp_avg_sq"):
-        assert_same_arrays(sa[moment], sb[moment])
+        assert_same_arrays(sa[moment], {k: sb[i][moment].numpy() for i, k in enumerate(sa[moment])})
 
 
 # ---------------------------------------------------------------------------------------------- learning sanity
@@ -503,7 +528,7 @@ def test_load_state_keeps_this_learners_lr() -> None:
     a, b = make(), make(config={"lr": 1e-3})
     a.update(random_view(a))
     b.load_state(a.state())
-    assert b.optimizer.param_groups[0]["lr"] == 1e-3
+    assert b.optimizer.lr == 1e-3
 
 
 # ---------------------------------------------------------------------------------------------- with the core

@@ -14,13 +14,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.optim import optimizer as _optimizer_module
 
 from mlsh_backends.common import (NumpyLayers, RunningMeanStd, categorical_sample_numpy, derive_seeds,
                              diag_gaussian_sample_numpy, numpy_mlp_forward, stack_mlps_numpy)
 
 __all__ = [
-    "RunningMeanStd", "adam_step_fn", "categorical_log_prob_entropy", "categorical_sample_numpy",
+    "FusedAdam", "RunningMeanStd", "categorical_log_prob_entropy", "categorical_sample_numpy",
     "clip_grad_norm", "configure_threads", "derive_seeds", "diag_gaussian_log_prob_entropy",
     "diag_gaussian_sample_numpy", "generator_state_from_numpy", "generator_state_to_numpy", "make_generator", "mlp",
     "mlp_forward", "mlp_layers", "mlp_numpy_layers", "module_to_numpy", "numpy_mlp_forward", "numpy_to_module",
@@ -174,52 +173,55 @@ def clip_grad_norm(grads: list[torch.Tensor], max_norm: float) -> torch.Tensor:
     return total
 
 
-def adam_step_fn(optimizer: torch.optim.Optimizer) -> Callable[[], None]:
-    """A function doing ``optimizer.step()`` for a CPU ``Adam(fused=True)``, with less Python per call.
+class FusedAdam:
+    """``torch.optim.Adam(params, lr=lr, eps=eps, fused=True)`` for CPU float32 parameters, without torch.optim.
 
-    It makes the two calls that ``Adam.step`` makes for such an optimizer (``_foreach_add_`` on the
-    step counts, then the fused kernel) on the optimizer's own state tensors: the same update, the
-    same state (``state_dict``, checkpoints and resumes see no difference), ~40 µs less per step.
-    Anything else (several parameter groups, amsgrad, hooks, a missing gradient, state not created
-    yet) goes through ``optimizer.step()``. Build it again after ``load_state_dict`` (it keeps the
-    state tensors it found).
+    ``step()`` makes the two calls that ``Adam.step`` makes for such an optimizer (``_foreach_add_`` on
+    the step counts, then the fused kernel) on state tensors that Adam would create alike: the same
+    numbers, bit for bit (tests/test_ppo_torch.py). torch.optim's optimizers import ``torch._dynamo`` on
+    their first method call, 2-3 s of every process's start, and ``Adam.step`` adds ~40 µs of Python per
+    step. Parameters without a gradient are skipped, as Adam skips them. ``lr`` and ``eps`` may be set.
     """
-    groups = optimizer.param_groups
-    group = groups[0]
-    params = list(group["params"])
-    fast = (type(optimizer) is torch.optim.Adam and len(groups) == 1 and group["fused"] and not group["amsgrad"]
-            and not group["maximize"] and not group["capturable"] and not group["differentiable"]
-            and not group["decoupled_weight_decay"] and not isinstance(group["lr"], torch.Tensor)
-            and getattr(optimizer, "grad_scale", None) is None and getattr(optimizer, "found_inf", None) is None
-            and not optimizer._optimizer_step_pre_hooks and not optimizer._optimizer_step_post_hooks
-            and not _optimizer_module._global_optimizer_pre_hooks
-            and not _optimizer_module._global_optimizer_post_hooks
-            and all(p.device.type == "cpu" and p.dtype == torch.float32 for p in params))
-    if not fast:
-        return optimizer.step
-    state_lists: list[list[torch.Tensor]] = []
 
-    def step() -> None:
-        if not state_lists:
-            state = optimizer.state
-            if not all("step" in state.get(p, {}) for p in params):
-                optimizer.step()  # creates the state (the first step of a fresh optimizer)
-                return
-            state_lists.extend([[state[p]["exp_avg"] for p in params], [state[p]["exp_avg_sq"] for p in params],
-                                [state[p]["step"] for p in params]])
-        grads = [p.grad for p in params]
-        if any(g is None for g in grads):
-            optimizer.step()
+    def __init__(self, params: Sequence[torch.Tensor], lr: float, eps: float = 1e-8,
+                 betas: tuple[float, float] = (0.9, 0.999)) -> None:
+        self.params = list(params)
+        if not all(p.device.type == "cpu" and p.dtype == torch.float32 for p in self.params):
+            raise ValueError("FusedAdam takes CPU float32 parameters")
+        self.lr, self.eps, self.betas = float(lr), float(eps), (float(betas[0]), float(betas[1]))
+        self.exp_avg = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.params]
+        self.exp_avg_sq = [torch.zeros_like(p, memory_format=torch.preserve_format) for p in self.params]
+        self.steps = [torch.zeros((), dtype=torch.float32) for _ in self.params]
+
+    def step(self) -> None:
+        live = [i for i, p in enumerate(self.params) if p.grad is not None]
+        if not live:
             return
-        exp_avgs, exp_avg_sqs, steps = state_lists
-        beta1, beta2 = group["betas"]
+        params, avg, sq, steps = ([t[i] for i in live]
+                                  for t in (self.params, self.exp_avg, self.exp_avg_sq, self.steps))
         with torch.no_grad():
             torch._foreach_add_(steps, 1)
-            torch._fused_adam_(params, grads, exp_avgs, exp_avg_sqs, [], steps, amsgrad=False, lr=group["lr"],
-                               beta1=float(beta1), beta2=float(beta2), weight_decay=group["weight_decay"],
-                               eps=group["eps"], maximize=False, grad_scale=None, found_inf=None)
+            torch._fused_adam_(params, [p.grad for p in params], avg, sq, [], steps, amsgrad=False, lr=self.lr,
+                               beta1=self.betas[0], beta2=self.betas[1], weight_decay=0.0, eps=self.eps,
+                               maximize=False, grad_scale=None, found_inf=None)
 
-    return step
+    def state(self) -> tuple[int, list[np.ndarray], list[np.ndarray]]:
+        """(the first parameter's step count, the first moments, the second moments), as numpy copies."""
+        return (int(self.steps[0].item()) if self.steps else 0, [to_numpy(t).copy() for t in self.exp_avg],
+                [to_numpy(t).copy() for t in self.exp_avg_sq])
+
+    def load_state(self, step: int, exp_avg: Sequence[np.ndarray], exp_avg_sq: Sequence[np.ndarray]) -> None:
+        """Every parameter's step count and moments from ``state()``'s layout (shapes must match)."""
+        for own, given in ((self.exp_avg, exp_avg), (self.exp_avg_sq, exp_avg_sq)):
+            if len(given) != len(own):
+                raise ValueError(f"Adam state for {len(given)} parameters, this optimizer has {len(own)}")
+            for t, a in zip(own, given):
+                a = np.asarray(a, np.float32)
+                if a.shape != tuple(t.shape):
+                    raise ValueError(f"Adam moment of shape {a.shape}, expected {tuple(t.shape)}")
+                t.copy_(torch.from_numpy(a))
+        for t in self.steps:
+            t.fill_(float(step))
 
 
 # ---------------------------------------------------------------------------------------------- state as numpy

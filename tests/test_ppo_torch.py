@@ -410,8 +410,12 @@ def test_fused_adam_matches_torch_adam_and_its_state() -> None:
     for j in range(len(shapes)):
         assert torch.equal(sa[j]["step"], ob.steps[j]) and sa[j]["step"].dtype == ob.steps[j].dtype
         assert torch.equal(sa[j]["exp_avg"], ob.exp_avg[j]) and torch.equal(sa[j]["exp_avg_sq"], ob.exp_avg_sq[j])
-    with pytest.raises(ValueError, match="shape"):
-        ob.load_state(1, [np.zeros(3)] * 4, [np.zeros(3)] * 4)
+    before = ob.state()
+    with pytest.raises(ValueError, match="shape"):  # the last moment is wrong: nothing changes
+        ob.load_state(1, [np.zeros(s) for s in shapes], [np.zeros(s) for s in shapes[:-1]] + [np.zeros(3)])
+    after = ob.state()
+    assert after[0] == before[0]
+    assert all(np.array_equal(a, b) for a, b in zip(after[1] + after[2], before[1] + before[2]))
     with pytest.raises(ValueError, match="CPU float32"):
         bt.FusedAdam([torch.zeros(2, dtype=torch.float64)], lr=0.01)
 

@@ -211,15 +211,19 @@ class FusedAdam:
                 [to_numpy(t).copy() for t in self.exp_avg_sq])
 
     def load_state(self, step: int, exp_avg: Sequence[np.ndarray], exp_avg_sq: Sequence[np.ndarray]) -> None:
-        """Every parameter's step count and moments from ``state()``'s layout (shapes must match)."""
+        """Every parameter's step count and moments from ``state()``'s layout. All shapes are checked
+        before anything changes."""
+        pairs = []
         for own, given in ((self.exp_avg, exp_avg), (self.exp_avg_sq, exp_avg_sq)):
             if len(given) != len(own):
                 raise ValueError(f"Adam state for {len(given)} parameters, this optimizer has {len(own)}")
             for t, a in zip(own, given):
-                a = np.asarray(a, np.float32)
+                a = np.array(a, dtype=np.float32)  # a writable copy, for torch.from_numpy
                 if a.shape != tuple(t.shape):
                     raise ValueError(f"Adam moment of shape {a.shape}, expected {tuple(t.shape)}")
-                t.copy_(torch.from_numpy(a))
+                pairs.append((t, a))
+        for t, a in pairs:
+            t.copy_(torch.from_numpy(a))
         for t in self.steps:
             t.fill_(float(step))
 

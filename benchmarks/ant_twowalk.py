@@ -63,7 +63,7 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     start, steps0 = time.perf_counter(), trainer.env_steps
     last = [start]
 
-    def out_of_time(_rows: list) -> bool:  # stop before an iteration as long as the last would end past the budget
+    def out_of_time(_rows: list) -> bool:  # stop where one more iteration as long as the last would overrun
         now = time.perf_counter()
         took, last[0] = now - last[0], now
         return args.minutes is not None and now - start + took > 60.0 * args.minutes
@@ -307,6 +307,8 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=4, help="episodes per sub-policy (forced) and with the master")
     p.add_argument("--analyse-only", action="store_true")
     args = p.parse_args()
+    if args.minutes is not None and not args.minutes > 0:
+        p.error(f"--minutes must be a number of minutes > 0, got {args.minutes}")
     if args.compare:
         compare(args.compare, args.figure, args.min_metres, args.max_degrees)
         return

@@ -47,7 +47,6 @@ _STACKED_MAX_ROWS = 16  # up to here the stacked policy+value numpy forward is f
 # master; once the update raises it by > 88, exp overflows float32 and the clipped loss of a negative
 # advantage is inf. Such rows are clipped anyway; the bound changes nothing for |log ratio| < 20.
 LOG_RATIO_BOUND = 20.0
-_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 
 
 class PPOTorch(Learner):
@@ -561,16 +560,15 @@ def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
     weight = m / count.unsqueeze(1)  # d (masked mean) / d row
     p_in: list[torch.Tensor] = []
     head = _bmm_mlp(policy, obs, p_in)
-    if log_std is None:
+    if log_std is None:  # categorical_log_prob_entropy's ops, keeping log p and p for the backward
         log_p = torch.log_softmax(head, dim=-1)
         log_prob = log_p.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
         p = log_p.exp()
         entropy_rows = -(p * log_p).sum(-1)
     else:
+        log_prob, entropy_rows = diag_gaussian_log_prob_entropy(head, log_std.unsqueeze(1), actions)
         inv_std = torch.exp(-log_std).unsqueeze(1)
-        z = (actions - head) * inv_std
-        log_prob = (-0.5 * z.square() - log_std.unsqueeze(1) - _HALF_LOG_2PI).sum(-1)
-        entropy_rows = (0.5 + _HALF_LOG_2PI + log_std).sum(-1, keepdim=True).expand_as(log_prob)
+        z = (actions - head) * inv_std  # the backward's standardised actions
     diff = log_prob - old_log_prob
     log_ratio = diff.clamp(-LOG_RATIO_BOUND, LOG_RATIO_BOUND)
     ratio = log_ratio.exp()

@@ -36,6 +36,7 @@ from mlsh_tools import render  # noqa: E402
 from mlsh_core.cli import key_values  # noqa: E402
 from mlsh_core.learner import MASTER_OBS  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
+from mlsh_core.views import MASTER_REWARDS  # noqa: E402
 
 
 def train(args: argparse.Namespace) -> tuple[float, int, int]:
@@ -44,6 +45,8 @@ def train(args: argparse.Namespace) -> tuple[float, int, int]:
     changed: dict = {} if args.random_choice_prob is None else {"random_choice_prob": args.random_choice_prob}
     if args.task_sampling:
         changed["task_sampling"] = args.task_sampling
+    if args.master_reward:
+        changed["master_reward"] = args.master_reward
     if args.master_opt:  # a resumed run's masters take these at once (a learner's lr and clip are its config's)
         changed["master_opts"] = key_values(args.master_opt, "--master-opt")
     if args.sub_opt:  # e.g. policy_init_gain, which only a new run's sub-policies use
@@ -298,6 +301,9 @@ def main() -> None:
                         "0.1 for a new one); a resumed run takes the new value from here on")
     p.add_argument("--master-obs", choices=MASTER_OBS, default=None,
                    help="what a new run's masters observe (default full; a resumed run keeps its own)")
+    p.add_argument("--master-reward", choices=MASTER_REWARDS, default=None,
+                   help="what the masters learn from (default: the run config's, env; relative: less each "
+                        "sub-policy's mean over all groups)")
     p.add_argument("--task-sampling", choices=("balanced", "stratified", "independent"), default=None,
                    help="how tasks are dealt to groups (default: the run config's, balanced)")
     p.add_argument("--master-opt", action="append", metavar="KEY=VALUE",

@@ -28,7 +28,7 @@ from mlsh_core.evaluation import EVAL_TASKS
 from mlsh_core.learner import MASTER_OBS
 from mlsh_core.tasks import PRESETS, SAMPLING_MODES
 from mlsh_core.trainer import ENGINES, RunConfig
-from mlsh_core.views import SWITCH_MODES
+from mlsh_core.views import MASTER_REWARDS, SWITCH_MODES
 
 EXIT_TRAINING = 1
 EXIT_USAGE = 2
@@ -169,6 +169,11 @@ def add_train_arguments(p: argparse.ArgumentParser) -> None:
                      help="what a master observes: full: the env's observation; none: a constant, so each "
                           "master picks by task alone (a bandit over the sub-policies; for tasks whose "
                           f"observation does not show the task) (default {_default('master_obs')})")
+    run.add_argument("--master-reward", choices=MASTER_REWARDS,
+                     help="what the masters learn from in training: env: the task's reward; relative: each macro "
+                          "step's reward less its sub-policy's mean over all groups, so a sub-policy that is "
+                          "better everywhere is not picked everywhere (local engine only) "
+                          f"(default {_default('master_reward')})")
     run.add_argument("--master-opt", action="append", metavar="KEY=VALUE",
                      help="master option, repeatable (see 'mlsh list --options LEARNER')")
     run.add_argument("--sub-opt", action="append", metavar="KEY=VALUE", help="sub-policy option, repeatable")

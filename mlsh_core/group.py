@@ -21,7 +21,7 @@ from mlsh_core import schedule
 from mlsh_core.learner import Learner, update_all
 from mlsh_core.rollout import Rollout, RolloutJob, collect_rollouts
 from mlsh_core.tasks import Task, TaskDistribution
-from mlsh_core.views import View, master_view, sub_policy_views
+from mlsh_core.views import View, master_view, relative_master_rewards, sub_policy_views
 
 MasterFactory = Callable[[int, int], Learner]  # (group index, seed) -> a fresh master
 
@@ -152,8 +152,10 @@ class Group:
         self.env.close()
 
 
-def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout]) -> list[GroupResult]:
+def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout], master_reward: str = "env"
+                      ) -> list[GroupResult]:
     """``finish_iteration`` of several groups, their masters updated in one ``update_all`` call.
+    ``master_reward="relative"``: the masters learn from ``relative_master_rewards`` over these groups.
 
     A learner class's ``update_many`` may stack the masters, but each master's result must not depend
     on which others share the call: the Ray engine's workers each update their own groups' masters,
@@ -163,7 +165,10 @@ def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout]) -> l
         if not np.all(np.isfinite(r.rewards)):
             raise FloatingPointError(f"group {g.index}: the environment returned a non-finite reward "
                                      f"on task {g.task!r}")
-    metrics = update_all([g.master for g in groups], [master_view(r) for r in rollouts])
+    views = [master_view(r) for r in rollouts]
+    if master_reward == "relative":
+        views = relative_master_rewards(views, rollouts[0].num_subs)
+    metrics = update_all([g.master for g in groups], views)
     return [g._finish(r, m) for g, r, m in zip(groups, rollouts, metrics)]
 
 

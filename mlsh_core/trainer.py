@@ -33,7 +33,7 @@ from mlsh_core.rollout import collect_rollouts
 from mlsh_core.env_workers import EnvWorkers
 from mlsh_core.tasks import (SAMPLING_MODES, TaskDistribution, TaskSampler, check_same_spaces, preset_opts,
                              preset_settings)
-from mlsh_core.views import SWITCH_MODES, View
+from mlsh_core.views import MASTER_REWARDS, SWITCH_MODES, View
 
 CHECKPOINT_NAME = "checkpoint.mlsh"
 MAX_SEED = 2**63 - 1
@@ -60,6 +60,8 @@ class RunConfig:
     stagger: bool = True
     task_sampling: str = "balanced"
     master_obs: str = "full"  # "none": the master sees a constant, so its choice is one per task (a bandit)
+    # "relative": a master's reward is less its sub-policy's mean over all groups (views.relative_master_rewards)
+    master_reward: str = "env"
     gamma: float = 0.99  # used by the core only for advantages across switches
     lam: float = 0.98
     checkpoint_every: int = 10
@@ -111,6 +113,11 @@ class RunConfig:
             raise ValueError(f"task_sampling must be one of {', '.join(SAMPLING_MODES)}, got {cfg.task_sampling!r}")
         if cfg.master_obs not in MASTER_OBS:
             raise ValueError(f"master_obs must be one of {', '.join(MASTER_OBS)}, got {cfg.master_obs!r}")
+        if cfg.master_reward not in MASTER_REWARDS:
+            raise ValueError(f"master_reward must be one of {', '.join(MASTER_REWARDS)}, got {cfg.master_reward!r}")
+        if cfg.master_reward != "env" and cfg.engine != "local":
+            raise ValueError(f"master_reward={cfg.master_reward!r} pools every group's rollout in one process, "
+                             f"which engine {cfg.engine!r} does not; use engine local (env_workers may step the envs)")
         return cfg
 
     def to_json(self) -> dict[str, Any]:
@@ -326,7 +333,7 @@ class MetaTrainer:
         """One meta-iteration: every group's rollout and master update, then one φ update."""
         jobs = [g.begin_iteration() for g in self.groups]
         rollouts = collect_rollouts(jobs, self.subs, steps=self.groups[0].steps, macro_duration=self.cfg.macro_duration)
-        results = finish_iterations(self.groups, rollouts)
+        results = finish_iterations(self.groups, rollouts, self.cfg.master_reward)
         return results, self._update_subs(results)
 
     def _update_subs(self, results: list[GroupResult]) -> list[dict[str, float]]:

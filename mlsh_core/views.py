@@ -8,6 +8,7 @@ boundary or the rollout's end are all artificial truncations).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,6 +16,7 @@ import numpy as np
 from mlsh_core.rollout import Rollout
 
 SWITCH_MODES = ("truncate", "across")
+MASTER_REWARDS = ("env", "relative")  # what the masters learn from: the env's reward, or relative_master_rewards
 
 
 @dataclass
@@ -74,6 +76,21 @@ def master_view(rollout: Rollout) -> View:
         env_ids=np.repeat(rollout.env_ids, T)[idx],
         extras={k: _env_major(v)[idx] for k, v in rollout.master_extras.items()},
     )
+
+
+def relative_master_rewards(views: list[View], num_subs: int) -> list[View]:
+    """The master views with each macro step's reward less what its sub-policy earned on average, over
+    all ``views`` (all groups, so all tasks of this iteration): its mean reward per env step, times the
+    macro step's duration. A sub-policy that is better everywhere then gains nothing over the other
+    one; a master picks the sub-policy that does better on its task than it does elsewhere."""
+    actions = np.concatenate([v.actions for v in views]).astype(np.int64)
+    rewards = np.concatenate([v.rewards for v in views]).astype(np.float64)
+    durations = np.concatenate([v.durations for v in views]).astype(np.float64)
+    steps = np.bincount(actions, weights=durations, minlength=num_subs)
+    earned = np.bincount(actions, weights=rewards, minlength=num_subs)
+    rate = earned / np.maximum(steps, 1.0)  # only the sub-policies that ran are ever subtracted
+    baseline = lambda v: rate[v.actions.astype(np.int64)] * v.durations  # noqa: E731
+    return [dataclasses.replace(v, rewards=(v.rewards - baseline(v)).astype(np.float32)) for v in views]
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,

@@ -229,3 +229,33 @@ def test_master_obs_none_gives_the_masters_a_constant_and_changes_nothing_else(t
     resumed.train()
     assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
     np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])
+
+
+def test_relative_master_reward_changes_only_the_masters_rewards_and_resumes_exactly(tmp_path):
+    from mlsh_core.views import relative_master_rewards
+
+    with pytest.raises(ValueError, match="master_reward must be one of env, relative"):
+        MetaTrainer(_cfg(master_reward="regret"))
+    with pytest.raises(ValueError, match="engine local"):
+        MetaTrainer(_cfg(master_reward="relative", engine="ray"))
+    env, rel = MetaTrainer(_cfg()), MetaTrainer(_cfg(master_reward="relative"))
+    for _ in range(2):
+        env.step()
+        rel.step()
+    seen = [g.master.views[-1] for g in rel.groups]
+    want = relative_master_rewards([g.master.views[-1] for g in env.groups], env.cfg.num_subs)
+    assert any(np.abs(w.rewards - e.master.views[-1].rewards).max() > 0 for w, e in zip(want, env.groups))
+    for s, w in zip(seen, want):  # the scripted masters act alike, so the rollouts are the same
+        for name in ("obs", "actions", "rewards", "terminated", "ends", "durations", "env_ids"):
+            np.testing.assert_array_equal(getattr(s, name), getattr(w, name), err_msg=name)
+    env.close()
+    rel.close()
+    whole = MetaTrainer(_cfg(master_reward="relative", total_steps=6 * 36), tmp_path / "whole")
+    whole.train()
+    part = MetaTrainer(_cfg(master_reward="relative", total_steps=3 * 36), tmp_path / "part")
+    part.train()
+    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
+    assert resumed.cfg.master_reward == "relative"
+    resumed.train()
+    assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
+    np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])

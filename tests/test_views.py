@@ -124,3 +124,26 @@ def test_views_of_a_real_rollout_cover_every_step_once():
     np.testing.assert_allclose(mv.rewards.sum(), r.rewards.sum(), rtol=1e-6)
     assert mv.durations.sum() == r.steps
     assert (mv.durations <= 3).all()
+
+
+def test_relative_master_rewards_take_each_sub_policys_mean_rate_over_all_views():
+    from mlsh_core.views import View, relative_master_rewards
+
+    def view(actions, rewards, durations):
+        n = len(actions)
+        return View(obs=np.zeros((n, 1)), actions=np.array(actions), rewards=np.array(rewards, np.float32),
+                    next_obs=np.zeros((n, 1)), terminated=np.zeros(n, bool), ends=np.ones(n, bool),
+                    durations=np.array(durations), env_ids=np.zeros(n, np.int64))
+
+    # sub-policy 0 earns 1 per step on the first task and 3 on the second: rate 2; sub-policy 1: 0.5 per step
+    a, b = view([0, 1, 0], [10.0, 5.0, 5.0], [10, 10, 5]), view([0], [30.0], [10])
+    ra, rb = relative_master_rewards([a, b], num_subs=3)
+    rate0 = (10 + 5 + 30) / 25
+    np.testing.assert_allclose(ra.rewards, [10 - 10 * rate0, 0.0, 5 - 5 * rate0], rtol=1e-6)
+    np.testing.assert_allclose(rb.rewards, [30 - 10 * rate0], rtol=1e-6)
+    assert ra.rewards.dtype == np.float32 and a.rewards[0] == 10.0  # the input views are not changed
+    np.testing.assert_array_equal(ra.actions, a.actions)
+    # a sub-policy better everywhere by the same margin gains nothing: both tasks' choices score alike
+    c, d = view([0, 1], [20.0, 10.0], [10, 10]), view([0, 1], [40.0, 30.0], [10, 10])
+    rc, rd = relative_master_rewards([c, d], num_subs=2)
+    assert rc.rewards[0] - rc.rewards[1] == pytest.approx(0.0) and rd.rewards[0] - rd.rewards[1] == pytest.approx(0.0)

@@ -209,3 +209,21 @@ def test_bad_config_files_exit_2_naming_the_setting(tmp_path, capsys, text, mess
     path.write_text(text + "\n")
     assert main(["--config", str(path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_ant_twowalk_example_config_holds_the_measured_recipe():
+    """examples/ant_twowalk.toml is the configuration docs/results.md measured with benchmarks/ant_twowalk.py."""
+    from pathlib import Path
+
+    from mlsh_core.cli import build_parser, run_config, with_config_file
+    from mlsh_core.trainer import build_tasks
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "ant_twowalk.toml"
+    cfg = run_config(with_config_file(build_parser().parse_args(["train", "--config", str(path), "--seed", "3"])))
+    want = dict(task="ant_twowalk", seed=3, total_steps=7_200_000, groups=4, envs_per_group=4, rollout_steps=4000,
+                master_obs="none", master_reward="relative", task_sampling="stratified")
+    assert {k: getattr(cfg, k) for k in want} == want
+    assert cfg.sub_opts == {"policy_init_gain": 0.1}
+    assert cfg.task_opts == {"reward": "axis", "max_speed": 0.6, "cross_weight": 1.0}
+    resolved = cfg.resolved(build_tasks(cfg))
+    assert (resolved.num_subs, resolved.macro_duration, resolved.warmup, resolved.joint) == (2, 200, 20, 40)

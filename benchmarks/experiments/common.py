@@ -15,9 +15,11 @@ def mean_std(values: Sequence[float]) -> str:
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """A Markdown table; floats with 3 significant digits."""
+    """A Markdown table; floats with 3 significant digits, or as whole numbers from 1000 on (never 1e+03)."""
     def cell(v: Any) -> str:
-        return f"{v:.3g}" if isinstance(v, float) else str(v)
+        if not isinstance(v, float):
+            return str(v)
+        return f"{v:.0f}" if 1e3 <= abs(v) < 1e15 else f"{v:.3g}"
 
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]

@@ -21,7 +21,7 @@ from mlsh_core import schedule
 from mlsh_core.learner import Learner, update_all
 from mlsh_core.rollout import Rollout, RolloutJob, collect_rollouts
 from mlsh_core.tasks import Task, TaskDistribution
-from mlsh_core.views import View, master_view, relative_master_rewards, sub_policy_views
+from mlsh_core.views import MASTER_REWARDS, View, master_view, relative_master_rewards, sub_policy_views
 
 MasterFactory = Callable[[int, int], Learner]  # (group index, seed) -> a fresh master
 
@@ -161,6 +161,8 @@ def finish_iterations(groups: Sequence[Group], rollouts: Sequence[Rollout], mast
     on which others share the call: the Ray engine's workers each update their own groups' masters,
     and a run's numbers must not depend on how groups are spread over them (``Learner.update_many``).
     """
+    if master_reward not in MASTER_REWARDS:
+        raise ValueError(f"master_reward must be one of {', '.join(MASTER_REWARDS)}, got {master_reward!r}")
     for g, r in zip(groups, rollouts):
         if not np.all(np.isfinite(r.rewards)):
             raise FloatingPointError(f"group {g.index}: the environment returned a non-finite reward "

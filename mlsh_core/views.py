@@ -89,8 +89,11 @@ def relative_master_rewards(views: list[View], num_subs: int) -> list[View]:
     steps = np.bincount(actions, weights=durations, minlength=num_subs)
     earned = np.bincount(actions, weights=rewards, minlength=num_subs)
     rate = earned / np.maximum(steps, 1.0)  # only the sub-policies that ran are ever subtracted
-    baseline = lambda v: rate[v.actions.astype(np.int64)] * v.durations  # noqa: E731
-    return [dataclasses.replace(v, rewards=(v.rewards - baseline(v)).astype(np.float32)) for v in views]
+    out = []
+    for v in views:
+        baseline = rate[v.actions.astype(np.int64)] * v.durations
+        out.append(dataclasses.replace(v, rewards=(v.rewards - baseline).astype(np.float32)))
+    return out
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, terminated: np.ndarray,

@@ -199,6 +199,20 @@ def test_stratified_sampling_keeps_every_iterations_groups_spread(monkeypatch):
     t.close()
 
 
+def _resumed_equals_whole(tmp_path, **kw) -> MetaTrainer:
+    """A run of 6 iterations' steps against one of 3 resumed to 6: the same metrics and groups' state.
+    Returns the resumed trainer."""
+    whole = MetaTrainer(_cfg(**kw, total_steps=6 * 36), tmp_path / "whole")
+    whole.train()
+    part = MetaTrainer(_cfg(**kw, total_steps=3 * 36), tmp_path / "part")
+    part.train()
+    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
+    resumed.train()
+    assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
+    np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])
+    return resumed
+
+
 def test_master_obs_none_gives_the_masters_a_constant_and_changes_nothing_else(tmp_path):
     from mlsh_core.learner import BlindMaster
 
@@ -220,15 +234,8 @@ def test_master_obs_none_gives_the_masters_a_constant_and_changes_nothing_else(t
     full.close()
     blind.close()
     # a blind run resumes exactly, as blind
-    whole = MetaTrainer(_cfg(master_obs="none", total_steps=6 * 36), tmp_path / "whole")
-    whole.train()
-    part = MetaTrainer(_cfg(master_obs="none", total_steps=3 * 36), tmp_path / "part")
-    part.train()
-    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
+    resumed = _resumed_equals_whole(tmp_path, master_obs="none")
     assert isinstance(resumed.groups[0].master, BlindMaster)
-    resumed.train()
-    assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
-    np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])
 
 
 def test_relative_master_reward_changes_only_the_masters_rewards_and_resumes_exactly(tmp_path):
@@ -250,12 +257,4 @@ def test_relative_master_reward_changes_only_the_masters_rewards_and_resumes_exa
             np.testing.assert_array_equal(getattr(s, name), getattr(w, name), err_msg=name)
     env.close()
     rel.close()
-    whole = MetaTrainer(_cfg(master_reward="relative", total_steps=6 * 36), tmp_path / "whole")
-    whole.train()
-    part = MetaTrainer(_cfg(master_reward="relative", total_steps=3 * 36), tmp_path / "part")
-    part.train()
-    resumed = MetaTrainer.from_checkpoint(tmp_path / "part", total_steps=6 * 36)
-    assert resumed.cfg.master_reward == "relative"
-    resumed.train()
-    assert (tmp_path / "whole" / "metrics.csv").read_text() == (tmp_path / "part" / "metrics.csv").read_text()
-    np.testing.assert_equal(whole.state()["groups"], resumed.state()["groups"])
+    assert _resumed_equals_whole(tmp_path, master_reward="relative").cfg.master_reward == "relative"

@@ -340,9 +340,13 @@ class PPOTorch(Learner):
         for j, (r, m_) in enumerate(plans):
             rows[j, :r.shape[0], :r.shape[1]] = r
             mask[j, :r.shape[0], :r.shape[1]] = m_
-        mask_t = torch.from_numpy(mask)
         counts = mask.sum(axis=2)  # (L, steps): 0 for a padding step
         valid = counts > 0
+        # step-major copies, so that each step reads contiguous rows; each step's per-row weight of its
+        # learner's masked mean, d (mean) / d row, computed once for all steps (the same bits as per step)
+        mask_steps = torch.from_numpy(np.ascontiguousarray(mask.transpose(1, 0, 2)))  # (steps, L, size)
+        count_steps = torch.from_numpy(np.ascontiguousarray(counts.T)).clamp(min=1.0)  # (steps, L)
+        weight_steps = mask_steps / count_steps.unsqueeze(2)
 
         # stacked parameters: one (L, ...) tensor per parameter. Learner j's rows of them are its own tensors in
         # the fused Adam call, as in its own optimizer. No autograd: _stacked_loss_and_grads writes the backward out.
@@ -364,19 +368,36 @@ class PPOTorch(Learner):
         avg_of = [[t[j] for t in exp_avg] for j in range(L)]
         sq_of = [[t[j] for t in exp_avg_sq] for j in range(L)]
         # the minibatches' rows as indices into the (L * width) stacked rows: one index_select per tensor
-        flat_rows = torch.from_numpy(rows + (np.arange(L) * width)[:, None, None])
+        flat_rows = torch.from_numpy(np.ascontiguousarray((rows + (np.arange(L) * width)[:, None, None])
+                                                          .transpose(1, 0, 2)).reshape(steps, L * size))
+        # the gradients land in these buffers every step, so the per-learner views that the clipping and
+        # the fused Adam call take are made once, not ~50 small ops per step
+        grads = [torch.empty_like(leaf) for leaf in leaves]
+        grad_norms = [g.view(L, -1) for g in grads]
+        coef = torch.empty(L)
+        coef_views = [coef.view((L,) + (1,) * (g.dim() - 1)) for g in grads]
+        grads_of = [[g[j] for g in grads] for j in range(L)]
+        adam_lists: dict[tuple[int, ...], tuple[list, ...]] = {}
+
+        def adam_args(active: tuple[int, ...]) -> tuple[list, ...]:
+            if active not in adam_lists:
+                adam_lists[active] = ([p for j in active for p in rows_of[j]], [g for j in active for g in grads_of[j]],
+                                      [t for j in active for t in avg_of[j]], [t for j in active for t in sq_of[j]],
+                                      [step_counts[j] for j in active for _ in range(len(leaves))],
+                                      [step_counts[j] for j in active])
+            return adam_lists[active]
         obs_rows, action_rows, per_rows = (t.reshape((L * width,) + tuple(t.shape[2:]))
                                            for t in (obs, actions, per_row))
 
         failed = [False] * L
         failure: tuple[PPOTorch, list[float]] | None = None
         record = torch.zeros((steps, 6, L))  # policy, value, entropy, kl sum, clipped rows, count
+        valid_rows = valid.T.tolist()  # (steps, L) as lists: read once per step
         for s in range(steps):
-            active = [j for j in range(L) if valid[j, s] and not failed[j]]
+            active = [j for j in range(L) if valid_rows[s][j] and not failed[j]]
             if not active:
                 continue
-            idx, m = flat_rows[:, s].reshape(-1), mask_t[:, s]
-            count = m.sum(1).clamp(min=1.0)
+            idx, m, count, weight = flat_rows[s], mask_steps[s], count_steps[s], weight_steps[s]
             mb_obs, mb_actions, mb_rows = (t.index_select(0, idx).view((L, size) + tuple(t.shape[1:]))
                                            for t in (obs_rows, action_rows, per_rows))
             old_log_prob, old_values, adv, returns = mb_rows.unbind(-1)
@@ -384,8 +405,9 @@ class PPOTorch(Learner):
             if hp.minibatch_adv_norm:
                 centred = adv - mean(adv).unsqueeze(1)
                 adv = centred / (mean(centred.square()).sqrt().unsqueeze(1) + 1e-8)
-            (loss, policy_loss, value_loss, entropy, ratio, log_ratio), grads = _stacked_loss_and_grads(
-                policy, value, log_std, mb_obs, mb_actions, old_log_prob, old_values, adv, returns, m, count, hp)
+            loss, policy_loss, value_loss, entropy, ratio, log_ratio = _stacked_loss_and_grads(
+                policy, value, log_std, mb_obs, mb_actions, old_log_prob, old_values, adv, returns, m, count, hp,
+                weight=weight, out=grads)[0]
             finite = torch.isfinite(loss).tolist()
             for j in list(active):
                 if not finite[j]:
@@ -396,24 +418,22 @@ class PPOTorch(Learner):
             if not active:
                 continue
             if hp.max_grad_norm > 0:  # each learner's joint norm, as clip_grad_norm on its own parameters
-                norms = torch.stack([torch.linalg.vector_norm(g.reshape(L, -1), 2.0, dim=1) for g in grads], 1)
+                norms = torch.stack([torch.linalg.vector_norm(g, 2.0, dim=1) for g in grad_norms], 1)
                 total = torch.linalg.vector_norm(norms, 2.0, dim=1)
-                coef = torch.clamp((total + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0)
-                torch._foreach_mul_(grads, [coef.view((L,) + (1,) * (g.dim() - 1)) for g in grads])
-            steps_active = [step_counts[j] for j in active]
+                torch.clamp((total + 1e-6).reciprocal() * hp.max_grad_norm, max=1.0, out=coef)
+                torch._foreach_mul_(grads, coef_views)
+            params, grad_list, avgs, sqs, steps_per_tensor, steps_active = adam_args(tuple(active))
             torch._foreach_add_(steps_active, 1)
-            n_params = len(leaves)
-            torch._fused_adam_([p for j in active for p in rows_of[j]], [g[j] for j in active for g in grads],
-                               [t for j in active for t in avg_of[j]], [t for j in active for t in sq_of[j]], [],
-                               [step_counts[j] for j in active for _ in range(n_params)], amsgrad=False,
+            torch._fused_adam_(params, grad_list, avgs, sqs, [], steps_per_tensor, amsgrad=False,
                                lr=lr_value, beta1=float(beta1), beta2=float(beta2), weight_decay=0.0, eps=eps,
                                maximize=False, grad_scale=None, found_inf=None)
             record[s] = torch.stack([policy_loss, value_loss, entropy, ((ratio - 1) - log_ratio).mul(m).sum(1),
                                      ((ratio - 1).abs() > hp.clip).float().mul(m).sum(1), m.sum(1)])
-            for j in range(L):
-                if j not in active:
-                    record[s, :, j] = 0.0
-                    valid[j, s] = False
+            if len(active) < L:
+                for j in range(L):
+                    if j not in active:
+                        record[s, :, j] = 0.0
+                        valid[j, s] = False
 
         stats = record.numpy().astype(np.float64)
 
@@ -534,21 +554,28 @@ def _bmm_mlp(layers: list[tuple[torch.Tensor, torch.Tensor]], x: torch.Tensor,
 
 
 def _bmm_mlp_backward(layers: list[tuple[torch.Tensor, torch.Tensor]], inputs: list[torch.Tensor],
-                      grad: torch.Tensor) -> list[torch.Tensor]:
-    """The gradients [w0, b0, w1, b1, ...] of a ``_bmm_mlp`` from ``grad``, d loss / d its output (L, rows, out)."""
-    grads: list[torch.Tensor] = []
+                      grad: torch.Tensor, out: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
+    """The gradients [w0, b0, w1, b1, ...] of a ``_bmm_mlp`` from ``grad``, d loss / d its output (L, rows, out);
+    written into ``out`` (tensors of those shapes) where given."""
+    grads: list[torch.Tensor] = [torch.empty(0)] * (2 * len(layers)) if out is None else out
     for i in range(len(layers) - 1, -1, -1):
-        grads += [torch.bmm(grad.transpose(1, 2), inputs[i]), grad.sum(1)][::-1]
+        if out is None:
+            grads[2 * i], grads[2 * i + 1] = torch.bmm(grad.transpose(1, 2), inputs[i]), grad.sum(1)
+        else:
+            torch.bmm(grad.transpose(1, 2), inputs[i], out=out[2 * i])
+            torch.sum(grad, 1, out=out[2 * i + 1])
         if i:  # inputs[i] is layer i-1's tanh output
             grad = torch.ops.aten.tanh_backward(torch.bmm(grad, layers[i][0]), inputs[i])
-    return grads[::-1]
+    return list(grads)
 
 
 def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
                             value: list[tuple[torch.Tensor, torch.Tensor]], log_std: torch.Tensor | None,
                             obs: torch.Tensor, actions: torch.Tensor, old_log_prob: torch.Tensor,
                             old_values: torch.Tensor, adv: torch.Tensor, returns: torch.Tensor, m: torch.Tensor,
-                            count: torch.Tensor, hp: _Hyper) -> tuple[tuple[torch.Tensor, ...], list[torch.Tensor]]:
+                            count: torch.Tensor, hp: _Hyper, *, weight: torch.Tensor | None = None,
+                            out: list[torch.Tensor] | None = None
+                            ) -> tuple[tuple[torch.Tensor, ...], list[torch.Tensor]]:
     """The stacked minibatch loss of L learners and its gradients, written out instead of taken by autograd.
 
     The same loss as ``_minibatch_step`` (each learner's masked mean over its m rows), and what autograd's
@@ -556,8 +583,10 @@ def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
     per step costs more than its arithmetic on these small tensors. Returns (loss, policy loss, value
     loss, entropy, ratio, log ratio), each per learner or per row, and the gradients in the order of
     the stacked leaves: policy layers' (w, b), value layers' (w, b), then log_std for a Gaussian.
+    ``weight``: m / count, if the caller has it; ``out``: tensors of the gradients' shapes to write them into.
     """
-    weight = m / count.unsqueeze(1)  # d (masked mean) / d row
+    if weight is None:
+        weight = m / count.unsqueeze(1)  # d (masked mean) / d row
     p_in: list[torch.Tensor] = []
     head = _bmm_mlp(policy, obs, p_in)
     if log_std is None:  # categorical_log_prob_entropy's ops, keeping log p and p for the backward
@@ -608,8 +637,12 @@ def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
         grad_log_std = ((z.square() - 1) * d_log_prob.unsqueeze(-1)).sum(1)
         if hp.ent_coef:
             grad_log_std = grad_log_std - hp.ent_coef * weight.sum(1, keepdim=True)
-    grads = _bmm_mlp_backward(policy, p_in, grad_head) + _bmm_mlp_backward(value, v_in, d_values.unsqueeze(-1))
+    n_policy = 2 * len(policy)
+    grads = (_bmm_mlp_backward(policy, p_in, grad_head, None if out is None else out[:n_policy])
+             + _bmm_mlp_backward(value, v_in, d_values.unsqueeze(-1), None if out is None else out[n_policy:]))
     if grad_log_std is not None:
+        if out is not None:
+            grad_log_std = out[-1].copy_(grad_log_std)
         grads.append(grad_log_std)
     return (loss, policy_loss, value_loss, entropy, ratio, log_ratio), grads
 

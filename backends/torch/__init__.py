@@ -72,6 +72,15 @@ def to_numpy(t: torch.Tensor) -> np.ndarray:
 
 # ---------------------------------------------------------------------------------------------- networks
 
+class _UninitLinear(nn.Linear):
+    """An ``nn.Linear`` whose constructor leaves the weights uninitialised (``mlp`` sets them): the same
+    as ``torch.nn.utils.skip_init(nn.Linear, ...)``, which costs ~1 ms a layer, at ~0.05 ms. A fresh
+    master per task builds six layers, hundreds of times in a Quickstart run."""
+
+    def reset_parameters(self) -> None:
+        pass
+
+
 def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh, out_gain: float = 1.0, *,
         generator: torch.Generator, hidden_gain: float = math.sqrt(2)) -> nn.Sequential:
     """Linear layers of ``sizes`` with ``activation`` between them (none after the last).
@@ -85,7 +94,7 @@ def mlp(sizes: Sequence[int], activation: type[nn.Module] = nn.Tanh, out_gain: f
     layers: list[nn.Module] = []
     last = len(sizes) - 2
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-        linear = torch.nn.utils.skip_init(nn.Linear, int(n_in), int(n_out))
+        linear = _UninitLinear(int(n_in), int(n_out))
         with torch.no_grad():
             nn.init.orthogonal_(linear.weight, gain=out_gain if i == last else hidden_gain, generator=generator)
             linear.bias.zero_()

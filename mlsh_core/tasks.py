@@ -30,7 +30,7 @@ class TaskDefaults:
     joint: int  # U
     rollout_steps: int = 2000  # D, per group and iteration
     envs_per_group: int = 8
-    total_steps: int = 2_000_000  # what `mlsh --task X` trains for unless told otherwise
+    total_steps: int = 2_000_000  # what `mlsh --task X` trains for unless told otherwise (or ``tuned`` sets)
     tuned: Mapping[str, Any] = field(default_factory=dict)
     tuned_opts: Mapping[tuple[str, str], Mapping[str, Any]] = field(default_factory=dict)
 

@@ -29,6 +29,8 @@ def test_fresh_masters_are_deterministic_and_take_their_options(tmp_path):
     after = MetaTrainer.from_checkpoint(tmp_path).subs[0].parameters()
     assert all(np.array_equal(phi[k], after[k]) for k in phi)  # φ only read
     blind = fresh_masters(tmp_path, [0, 1], {"master_obs": "none"}, iterations=3, seed=0)
-    assert not np.array_equal(blind["share0"], a["share0"])  # Moving Bandits' masters need the goals they see
+    # the variant reaches the masters: blind ones see a constant, so their policies differ from the start
+    # (here both commit to the same sub-policies within an iteration, so the shares alone need not differ)
+    assert not np.array_equal(blind["entropy"][0], a["entropy"][0])
     assert parse_variant("paper=clip_coef=0.2,lr=0.01") == ("paper", {"clip_coef": 0.2, "lr": 0.01})
     assert parse_variant("run=") == ("run", {})

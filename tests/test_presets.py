@@ -15,6 +15,7 @@ def test_paper_preset_is_the_papers_table():
     cfg = _resolved(preset="paper")
     assert (cfg.num_subs, cfg.macro_duration, cfg.warmup, cfg.joint, cfg.rollout_steps) == (2, 10, 9, 1, 2000)
     assert cfg.master_opts == {} and cfg.sub_opts == {}  # the PPO learners' own defaults are the paper's
+    assert cfg.total_steps == 2_000_000
 
 
 @pytest.mark.torch
@@ -31,10 +32,12 @@ def test_paper_preset_learners_have_the_papers_rates_and_clip():
 
 def test_default_preset_is_the_measured_settings_and_flags_win():
     cfg = _resolved()
-    assert cfg.warmup == 2 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03}
-    assert _resolved(master="ppo-jax").master_opts == {"clip_coef": 1.0, "lr": 0.03}
+    assert cfg.warmup == 2 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
+    assert cfg.total_steps == 700_000 and cfg.sub_opts == {"num_minibatches": 5, "lr": 9e-4}
+    assert _resolved(total_steps=2_000_000, sub_opts={"lr": 3e-4}).sub_opts == {"num_minibatches": 5, "lr": 3e-4}
+    assert _resolved(master="ppo-jax").master_opts == {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
     cfg = _resolved(warmup=5, master_opts={"lr": 0.1})
-    assert cfg.warmup == 5 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.1}
+    assert cfg.warmup == 5 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.1, "minibatch_size": 100}
     # options tuned for PPO are not handed to another learner
     assert _resolved(master="dqn").master_opts == {}
     assert _resolved(task="four_rooms").warmup == 20  # a task without tuned settings: the paper's
@@ -59,7 +62,7 @@ def test_a_saved_config_keeps_its_learner_options_when_the_tuned_ones_change(tmp
     from mlsh_core.trainer import CHECKPOINT_NAME, MetaTrainer
 
     t = MetaTrainer(RunConfig(task="moving_bandits", groups=1, envs_per_group=2, rollout_steps=20), tmp_path)
-    assert t.cfg.opts_resolved and t.cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03}
+    assert t.cfg.opts_resolved and t.cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
     t.save()
     t.close()
     path = tmp_path / CHECKPOINT_NAME

@@ -170,8 +170,8 @@ def run_rl2(task: str, seed: int, total_steps: int, n_eval: int, settings: dict[
 
 def n1(settings: dict[str, Any]) -> dict[str, Any]:
     """The master on the sub-policies' timescale. Its batch is then N times larger (2000 rows per group
-    instead of 200): minibatches of 640 instead of 64 keep its gradient steps per iteration (3 x 10
-    epochs) and its cost; 64-row minibatches would make 10x the steps and the run ~10x longer."""
+    instead of 200): minibatches of 640 make 3 x 10 gradient steps per iteration (MLSH's master made as
+    many with 64-row minibatches, 2 x 10 with today's 100); 64-row minibatches would make the run ~10x longer."""
     return {**settings, "macro_duration": 1, "master_opts": {**settings.get("master_opts", {}), "minibatch_size": 640}}
 
 
@@ -293,10 +293,11 @@ def update_results_md(path: Path, task: str, md: str) -> None:
 
 SETTINGS_TEXT = """
 Settings: K=2, N=10, U=1, D=2000 per group-iteration, G=8 groups (staggered, balanced task sampling),
-40 envs per group, 10% random master choices in training; MLSH's W=2 and master PPO clip 1.0, lr 0.03
-(the task's defaults; the paper's W=9, clip 0.2, lr 0.01 is `--preset paper`). No warmup: W=0; N=1:
-macro duration 1 (the master picks every step, master minibatches of 640 rows so that its 2000-row
-batch gets MLSH's 3 x 10 gradient steps per iteration); all else as MLSH. Shared and single: PPO 2x64, lr
+40 envs per group, 10% random master choices in training; MLSH's W=2, master PPO clip 1.0, lr 0.03,
+minibatches of 100 rows, sub-policies 5 minibatches at lr 9e-4 (the task's defaults; the paper's W=9,
+clip 0.2, lr 0.01, minibatches of 64 and 15 minibatches at lr 3e-4 are `--preset paper`). No warmup: W=0;
+N=1: macro duration 1 (the master picks every step, master minibatches of 640 rows, so that its 2000-row
+batch gets 3 x 10 gradient steps per iteration, as MLSH's did with 64-row minibatches); all else as MLSH. Shared and single: PPO 2x64, lr
 3e-4, policy-head gain 0.01, batches of D per task. RL²: GRU 64 after a 64-unit tanh layer, inputs
 observation + one-hot previous action + previous reward + previous done, trials of 2 episodes (hidden
 state reset between trials), 20 trials in parallel per task and 8 tasks per iteration (16,000 env

@@ -353,6 +353,20 @@ def _two_mlps(seed: int = 0):
     return bt.mlp([6, 32, 32, 3], out_gain=0.01, generator=gen), bt.mlp([6, 32, 32, 1], generator=gen)
 
 
+def test_mlp_weights_are_the_orthogonal_init_and_leave_the_global_rng_alone() -> None:
+    """``mlp``'s layers skip torch's default init: the weights are exactly the orthogonal init from the given
+    generator (what skip_init plus orthogonal_ gave), biases zero, and torch's global RNG does not move."""
+    before = torch.get_rng_state()
+    net = bt.mlp([6, 32, 3], out_gain=0.01, generator=bt.make_generator(7))
+    assert torch.equal(torch.get_rng_state(), before)
+    assert isinstance(net[0], torch.nn.Linear) and isinstance(net[1], torch.nn.Tanh)
+    gen = bt.make_generator(7)
+    for layer, (n_in, n_out, gain) in zip(bt.mlp_layers(net), [(6, 32, np.sqrt(2)), (32, 3, 0.01)]):
+        want = torch.empty(n_out, n_in)
+        torch.nn.init.orthogonal_(want, gain=gain, generator=gen)
+        assert torch.equal(layer[0].detach(), want) and not layer[1].detach().any()
+
+
 def test_functional_mlp_forward_matches_the_module_bit_for_bit() -> None:
     policy, value = _two_mlps()
     x = torch.as_tensor(np.random.default_rng(0).normal(size=(37, 6)).astype(np.float32))

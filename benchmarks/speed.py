@@ -49,6 +49,7 @@ import mlsh_core.trainer as trainer_module  # noqa: E402
 from mlsh_core import registry  # noqa: E402
 from mlsh_core.learner import LearnerContext  # noqa: E402
 from mlsh_core.rollout import RolloutJob, collect_rollouts  # noqa: E402
+from mlsh_core.tasks import preset_settings  # noqa: E402
 from mlsh_core.trainer import MetaTrainer, RunConfig  # noqa: E402
 
 TASKS = ("moving_bandits", "four_rooms")
@@ -300,8 +301,9 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.tasks:
         tasks = registry.load_task(name)()
         d = tasks.defaults
+        loop = preset_settings(d, "default")  # what the training loop runs (the task's default preset)
         print(f"\n== {name}: E={d.envs_per_group} envs per group, D={d.rollout_steps}, N={d.macro_duration}, "
-              f"K={d.num_subs}, W={d.warmup}, U={d.joint}, G={RunConfig.groups} groups", flush=True)
+              f"K={d.num_subs}, W={loop['warmup']}, U={loop['joint']}, G={RunConfig.groups} groups", flush=True)
         raw = raw_rate(tasks, seconds)
         print(f"  raw vector env (random actions)       {fmt_rate(raw)}", flush=True)
         roll = rollout_rate(tasks, seconds)

@@ -189,15 +189,15 @@ class MovingBanditsTasks(TaskDistribution):
     # The paper's W=9 with a clip-0.2 master collapsed here (both sub-policies on one goal, 0.38 of the
     # oracle): its layout of 10 groups x 12 workers is not ours. W=2 with a master that commits fast
     # (clip 1.0, lr 0.03) reached 0.91-0.92 on 5 of 5 seeds (docs/results.md). The default budget is
-    # 700k steps, where a fresh master reaches 0.88-0.90 of the oracle (5 seeds) in under 30 s, with
+    # 600k steps, where a fresh master reaches 0.87-0.89 of the oracle (5 seeds) in under 30 s, with
     # sub-policies that take 5 larger minibatches at lr 9e-4 (at 800k steps they learned a little more than
     # the learners' default 15 at 3e-4, in 0.8x the update time), and masters that take minibatches of 100
-    # rows, not 64 (2 per update instead of 3; the same results at 700k). The paper's 2M steps:
+    # rows, not 64 (2 per update instead of 3; the same results at 700k steps). The paper's 2M steps:
     # `--total-steps 2000000` (0.921 with these settings), or `--preset paper` for the paper's settings too.
     _MASTER = {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
     _SUB = {"num_minibatches": 5, "lr": 9e-4}
     defaults = TaskDefaults(episode_length=50, macro_duration=10, num_subs=2, warmup=9, joint=1,
-                            rollout_steps=2000, envs_per_group=40, tuned={"warmup": 2, "total_steps": 700_000},
+                            rollout_steps=2000, envs_per_group=40, tuned={"warmup": 2, "total_steps": 600_000},
                             tuned_opts={("master", "ppo-torch"): _MASTER, ("master", "ppo-jax"): _MASTER,
                                         ("sub", "ppo-torch"): _SUB, ("sub", "ppo-jax"): _SUB})
 

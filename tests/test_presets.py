@@ -33,7 +33,7 @@ def test_paper_preset_learners_have_the_papers_rates_and_clip():
 def test_default_preset_is_the_measured_settings_and_flags_win():
     cfg = _resolved()
     assert cfg.warmup == 2 and cfg.master_opts == {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
-    assert cfg.total_steps == 700_000 and cfg.sub_opts == {"num_minibatches": 5, "lr": 9e-4}
+    assert cfg.total_steps == 600_000 and cfg.sub_opts == {"num_minibatches": 5, "lr": 9e-4}
     assert _resolved(total_steps=2_000_000, sub_opts={"lr": 3e-4}).sub_opts == {"num_minibatches": 5, "lr": 3e-4}
     assert _resolved(master="ppo-jax").master_opts == {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
     cfg = _resolved(warmup=5, master_opts={"lr": 0.1})

@@ -181,6 +181,11 @@ def oracle_return(episode_length: int = 50, episodes: int = 100_000, seed: int =
     return total / episodes
 
 
+# the default preset's PPO options (the comment in MovingBanditsTasks says why), for both PPO learners
+_TUNED_MASTER = {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
+_TUNED_SUB = {"num_minibatches": 5, "lr": 9e-4}
+
+
 class MovingBanditsTasks(TaskDistribution):
     """Task = index of the correct goal (0 or 1), uniformly."""
 
@@ -194,12 +199,10 @@ class MovingBanditsTasks(TaskDistribution):
     # the learners' default 15 at 3e-4, in 0.8x the update time), and masters that take minibatches of 100
     # rows, not 64 (2 per update instead of 3; the same results at 700k steps). The paper's 2M steps:
     # `--total-steps 2000000` (0.921 with these settings), or `--preset paper` for the paper's settings too.
-    _MASTER = {"clip_coef": 1.0, "lr": 0.03, "minibatch_size": 100}
-    _SUB = {"num_minibatches": 5, "lr": 9e-4}
     defaults = TaskDefaults(episode_length=50, macro_duration=10, num_subs=2, warmup=9, joint=1,
                             rollout_steps=2000, envs_per_group=40, tuned={"warmup": 2, "total_steps": 600_000},
-                            tuned_opts={("master", "ppo-torch"): _MASTER, ("master", "ppo-jax"): _MASTER,
-                                        ("sub", "ppo-torch"): _SUB, ("sub", "ppo-jax"): _SUB})
+                            tuned_opts={("master", "ppo-torch"): _TUNED_MASTER, ("master", "ppo-jax"): _TUNED_MASTER,
+                                        ("sub", "ppo-torch"): _TUNED_SUB, ("sub", "ppo-jax"): _TUNED_SUB})
 
     def task_set(self) -> list[int]:
         return [0, 1]

@@ -557,16 +557,14 @@ def _bmm_mlp_backward(layers: list[tuple[torch.Tensor, torch.Tensor]], inputs: l
                       grad: torch.Tensor, out: list[torch.Tensor] | None = None) -> list[torch.Tensor]:
     """The gradients [w0, b0, w1, b1, ...] of a ``_bmm_mlp`` from ``grad``, d loss / d its output (L, rows, out);
     written into ``out`` (tensors of those shapes) where given."""
-    grads: list[torch.Tensor] = [torch.empty(0)] * (2 * len(layers)) if out is None else out
+    out = [None] * (2 * len(layers)) if out is None else out
+    grads: list[torch.Tensor] = [torch.empty(0)] * (2 * len(layers))
     for i in range(len(layers) - 1, -1, -1):
-        if out is None:
-            grads[2 * i], grads[2 * i + 1] = torch.bmm(grad.transpose(1, 2), inputs[i]), grad.sum(1)
-        else:
-            torch.bmm(grad.transpose(1, 2), inputs[i], out=out[2 * i])
-            torch.sum(grad, 1, out=out[2 * i + 1])
+        grads[2 * i] = torch.bmm(grad.transpose(1, 2), inputs[i], out=out[2 * i])
+        grads[2 * i + 1] = torch.sum(grad, 1, out=out[2 * i + 1])
         if i:  # inputs[i] is layer i-1's tanh output
             grad = torch.ops.aten.tanh_backward(torch.bmm(grad, layers[i][0]), inputs[i])
-    return list(grads)
+    return grads
 
 
 def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
@@ -638,8 +636,9 @@ def _stacked_loss_and_grads(policy: list[tuple[torch.Tensor, torch.Tensor]],
         if hp.ent_coef:
             grad_log_std = grad_log_std - hp.ent_coef * weight.sum(1, keepdim=True)
     n_policy = 2 * len(policy)
-    grads = (_bmm_mlp_backward(policy, p_in, grad_head, None if out is None else out[:n_policy])
-             + _bmm_mlp_backward(value, v_in, d_values.unsqueeze(-1), None if out is None else out[n_policy:]))
+    p_out, v_out = (None, None) if out is None else (out[:n_policy], out[n_policy:])
+    grads = _bmm_mlp_backward(policy, p_in, grad_head, p_out)
+    grads += _bmm_mlp_backward(value, v_in, d_values.unsqueeze(-1), v_out)
     if grad_log_std is not None:
         if out is not None:
             grad_log_std = out[-1].copy_(grad_log_std)

@@ -205,7 +205,7 @@ class PPOJax(Learner):
 
     spec = LearnerSpec(name="ppo-jax", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="PPO (clip, GAE, value clipping), JAX: jitted update and batched act",
-                       act_extras=("value",), view_extras=("advantages",),
+                       act_extras=("value",), view_extras=("advantages",), act_reads_training=False,
                        option_help={**ppo_common.OPTION_HELP,
                                     "num_threads": "1: single-threaded XLA CPU kernels (only before the first jax "
                                                    "computation in the process); other values leave XLA as it is"},

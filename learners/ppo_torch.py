@@ -55,7 +55,8 @@ class PPOTorch(Learner):
     spec = LearnerSpec(name="ppo-torch", roles=("master", "sub"), action_spaces=(gym.spaces.Discrete, gym.spaces.Box),
                        description="PPO (clip, GAE, value clipping), PyTorch; numpy forward for acting",
                        option_help=ppo_common.OPTION_HELP, act_extras=("value",), view_extras=("advantages",),
-                       option_ranges=ppo_common.OPTION_RANGES, diagnostics=ppo_common.DIAGNOSTICS)
+                       option_ranges=ppo_common.OPTION_RANGES, diagnostics=ppo_common.DIAGNOSTICS,
+                       act_reads_training=False)
 
     # ------------------------------------------------------------------------------------------ config
 

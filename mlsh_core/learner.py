@@ -96,6 +96,10 @@ class LearnerSpec:
     # metrics that describe an update but feed none (e.g. explained variance, NaN when returns are constant):
     # a non-finite value here does not stop the run
     diagnostics: tuple[str, ...] = ()
+    # False: ``act`` gives the same actions and extras whatever its ``training`` flag (PPO's sub-policies
+    # stay stochastic in warmup), so the rollout acts once per step over the rows of training and
+    # non-training groups together (``training`` is then True if any of them trains), not once for each
+    act_reads_training: bool = True
 
 
 @dataclass(frozen=True)

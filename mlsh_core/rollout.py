@@ -164,14 +164,13 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
     b = _Batch(jobs, steps, len(subs))
     N = macro_duration
     streams = _Streams(jobs, subs, b)
-    calls: list[tuple[int, bool, np.ndarray, list]] = []  # (k, training, rows, segments): change when a master acts
+    calls: list[tuple[int, bool, np.ndarray, list | None]] = []  # change only when a master acts
     try:
         for t in range(steps):
             need = b.macro_pos == 0
             if need.any():
                 _master_choices(b, need, t)
-                calls = [(k, flag, rows, streams.segments(k, rows)) for k in range(b.K) for flag in (False, True)
-                         if (rows := np.flatnonzero((b.choice == k) & (b.train_rows == flag))).size]
+                calls = _act_calls(b, subs, streams)
             for k, flag, rows, segments in calls:
                 if segments is not None:
                     streams.rows[k].set(segments)
@@ -187,6 +186,23 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
     finally:
         streams.restore()
     return [_group_rollout(b, job, sl) for job, sl in zip(jobs, b.slices)]
+
+
+def _act_calls(b: "_Batch", subs: Sequence[Learner], streams: "_Streams"
+               ) -> list[tuple[int, bool, np.ndarray, list | None]]:
+    """The sub-policies' act calls of a step, (k, training, rows, segments): one per sub-policy over its
+    rows, split by whether a row's group trains the sub-policies unless its ``act`` ignores the flag."""
+    calls = []
+    for k, sub in enumerate(subs):
+        mine = b.choice == k
+        if not sub.spec.act_reads_training:
+            if (rows := np.flatnonzero(mine)).size:
+                calls.append((k, bool(b.train_rows[rows].any()), rows, streams.segments(k, rows)))
+            continue
+        for flag in (False, True):
+            if (rows := np.flatnonzero(mine & (b.train_rows == flag))).size:
+                calls.append((k, flag, rows, streams.segments(k, rows)))
+    return calls
 
 
 class _Streams:

@@ -98,3 +98,62 @@ def test_lockstep_groups_equal_solo_rollouts_and_batch_the_sub_policies():
     before = sum(s.calls for s in subs)
     collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], True)], subs, steps=12, macro_duration=3)
     assert sum(s.calls for s in subs) - before <= 12 * 2
+
+
+def test_a_sub_policy_whose_act_ignores_training_acts_once_per_step_for_all_groups(monkeypatch):
+    import dataclasses
+
+    from conftest import ScriptedLearner
+    from mlsh_core.rollout import RolloutJob, collect_rollouts
+
+    def job(task, seed, ids, train):
+        master = make_learner("master")
+        master.rule = lambda obs, env_ids: np.zeros(len(env_ids), np.int64)  # everything to sub-policy 0
+        return RolloutJob(CountTasks(episode_length=5).make_vec(2), master, task, np.random.default_rng(seed),
+                          np.asarray(ids), train_subs=train)
+
+    sub = make_learner(action=0)
+    flags = []
+    act = sub.act
+    sub.act = lambda obs, ids, training: (flags.append((len(ids), training)), act(obs, ids, training))[1]
+    collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], False)], [sub], steps=6, macro_duration=3)
+    assert flags == [(2, False), (2, True)] * 6  # the default: one call per flag
+    monkeypatch.setattr(ScriptedLearner, "spec", dataclasses.replace(ScriptedLearner.spec, act_reads_training=False))
+    flags.clear()
+    collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], False)], [sub], steps=6, macro_duration=3)
+    assert flags == [(4, True)] * 6  # one call over both groups' rows, training since one group trains
+
+
+@pytest.mark.parametrize("learner", ["ppo-torch", "ppo-jax"])
+def test_ppo_acts_the_same_whether_or_not_training_groups_share_its_call(monkeypatch, learner):
+    import dataclasses
+
+    from mlsh_core import registry
+    from mlsh_core.learner import LearnerContext
+    from mlsh_core.rollout import RolloutJob, collect_rollouts
+
+    cls = registry.load_learner(learner)
+    assert not cls.spec.act_reads_training
+    space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)
+
+    def run():
+        ctx = LearnerContext(role="sub", index=0, num_envs=6, macro_duration=3, warmup=1, joint=1, rollout_steps=30)
+        subs = [cls(space, gym.spaces.Discrete(3), dataclasses.replace(ctx, index=k), {}, seed=k) for k in range(2)]
+        jobs = []
+        for g, train in enumerate((True, False, True)):
+            master = make_learner("master")
+            master.rule = lambda obs, env_ids: env_ids % 2
+            jobs.append(RolloutJob(CountTasks(episode_length=5).make_vec(2), master, g, np.random.default_rng(g),
+                                   np.arange(2) + 2 * g, random_choice_prob=0.5, train_subs=train,
+                                   sub_rngs=[], stream_seed=g))
+        return collect_rollouts(jobs, subs, steps=15, macro_duration=3)
+
+    merged = run()
+    monkeypatch.setattr(cls, "spec", dataclasses.replace(cls.spec, act_reads_training=True))
+    split = run()
+    for a, b in zip(merged, split):
+        for name in ("actions", "sub_choice", "rewards", "obs"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert a.sub_extras.keys() == b.sub_extras.keys()
+        for key in a.sub_extras:
+            np.testing.assert_array_equal(a.sub_extras[key], b.sub_extras[key], err_msg=key)

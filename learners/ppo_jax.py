@@ -46,6 +46,7 @@ from mlsh_backends.jax import (RunningMeanStd, adam_state_from_numpy, adam_state
                           diag_gaussian_log_prob_entropy, diag_gaussian_sample_numpy, init_optimizer_state,
                           make_optimizer, mlp_apply, mlp_init, numpy_layers, numpy_mlp_forward, params_from_numpy,
                           params_to_numpy, stack_mlps_numpy)
+from mlsh_backends.jax.executables import DiskCachedJit
 from mlsh_core.learner import Learner, LearnerContext, LearnerSpec
 from mlsh_core.views import View
 from mlsh_learners import ppo_common
@@ -166,6 +167,11 @@ def _evaluate_many(params: dict, obs: jax.Array, actions: jax.Array, next_obs: j
 @functools.partial(jax.jit, static_argnames="hp")
 def _update_many(params: dict, opt_state: Any, data: dict, rows: jax.Array, mask: jax.Array, hp: _Static):
     return jax.vmap(functools.partial(_update, hp=hp))(params, opt_state, data, rows, mask)
+
+
+# What ``update`` and ``log_prob_value`` call: the same functions, their compiled executables kept on disk
+# (a run meets a dozen padded shapes, and tracing one costs more than loading its executable).
+_evaluate_cached, _update_cached = DiskCachedJit(_evaluate), DiskCachedJit(_update)
 
 
 def _pad(x: np.ndarray, size: int) -> np.ndarray:
@@ -316,7 +322,8 @@ class PPOJax(Learner):
         """log π(actions | obs) and V(obs) under the current parameters (raw observations, as ``act`` takes)."""
         n = np.asarray(obs).reshape(-1, self._obs_dim).shape[0]
         x, a, size = self.normalize(obs), self._actions_array(actions, n), bucket(n, _UPDATE_PER_OCTAVE)
-        log_prob, values, _ = _evaluate(self._params, _pad(x, size), _pad(a, size), _pad(x, size), self._hp)
+        log_prob, values, _ = _evaluate_cached(self._params, _pad(x, size), _pad(a, size), _pad(x, size),
+                                               hp=self._hp)
         return np.asarray(log_prob)[:n], np.asarray(values)[:n]
 
     # ------------------------------------------------------------------------------------------ update
@@ -334,8 +341,8 @@ class PPOJax(Learner):
         cfg, b = self.config, self._prepare(view)
         size = bucket(n, _UPDATE_PER_OCTAVE)
         obs, padded_actions = _pad(b.obs, size), _pad(b.actions, size)
-        old_log_prob, old_values, next_values = _evaluate(self._params, obs, padded_actions,
-                                                          _pad(b.next_obs, size), self._hp)
+        old_log_prob, old_values, next_values = _evaluate_cached(self._params, obs, padded_actions,
+                                                                 _pad(b.next_obs, size), hp=self._hp)
         values = np.asarray(old_values)[:n]
         advantages, returns = ppo_common.advantages_and_returns(view, cfg, values, np.asarray(next_values)[:n],
                                                                 b.given)
@@ -343,7 +350,8 @@ class PPOJax(Learner):
         rows, mask = self._minibatch_rows(n)
         data = {"obs": obs, "actions": padded_actions, "old_log_prob": old_log_prob, "old_values": old_values,
                 "advantages": _pad(advantages, size), "returns": _pad(returns, size)}
-        params, opt_state, (stats, valid, bad) = _update(self._params, self._opt_state, data, rows, mask, self._hp)
+        params, opt_state, (stats, valid, bad) = _update_cached(self._params, self._opt_state, data, rows, mask,
+                                                                hp=self._hp)
         self._opt_state = opt_state
         self._set_params(params)
         stats, valid, bad = np.asarray(stats, dtype=np.float64), np.asarray(valid), np.asarray(bad)

@@ -12,7 +12,10 @@
 
 Pin it to one core for stable numbers::
 
-    taskset -c 1 python benchmarks/whole_run.py [--total-steps 1000000] [--learners ppo-torch ppo-jax]
+    taskset -c 1 python benchmarks/whole_run.py [--total-steps 1000000] [--learners ppo-torch ppo-jax] [--repeats 3]
+
+With ``--repeats R`` each mlsh run is timed R times and its median reported; the SB3 runs are timed
+between the rounds, so that a machine whose speed drifts affects both sides alike.
 
 ppo-jax's compiles are kept in its persistent cache (``MLSH_JAX_CACHE``); ``--cold-jax`` gives its run
 an empty cache, as a user's first run has.
@@ -26,6 +29,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -64,31 +69,45 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--sb3-steps", type=int, default=100_000, help="SB3 is timed on this and twice this")
     parser.add_argument("--sb3-full", action="store_true", help="time SB3 on --total-steps itself")
     parser.add_argument("--cold-jax", action="store_true", help="ppo-jax runs with an empty compilation cache")
+    parser.add_argument("--repeats", type=int, default=1,
+                        help="time each mlsh run this many times (the median is reported), the SB3 runs in between")
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f"--repeats must be at least 1, got {args.repeats}")
     steps = args.total_steps
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # both sides: what the mlsh command sets for itself
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for learner in args.learners:
-            env = dict(os.environ)
-            if args.cold_jax and learner == "ppo-jax":
-                env["MLSH_JAX_CACHE"] = str(Path(tmp) / "jax-cache")
-            out = Path(tmp) / learner
-            seconds = timed([sys.executable, "-m", "mlsh_core.cli", "--task", args.task, "--total-steps", str(steps),
-                             "--master", learner, "--sub", learner, "--eval-tasks", "0", "--seed", "0",
-                             "--out", str(out)], env)
-            rows.append((f"mlsh, {learner} at both levels", seconds, "measured"))
-            print(f"mlsh {learner}: {seconds:.1f} s for {steps:,} steps", flush=True)
     sb3 = [sys.executable, "-c", SB3_SCRIPT, args.task]
+    sb3_jobs = [steps] if args.sb3_full else [args.sb3_steps, 2 * args.sb3_steps]
+    times: dict[str, list[float]] = {learner: [] for learner in args.learners}
+    sb3_times: list[float] = []
+    # Rounds of (each mlsh run, then one SB3 run): this VM's speed drifts from minute to minute, so the
+    # two sides are interleaved rather than timed one after the other.
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(max(args.repeats, len(sb3_jobs))):
+            for learner in args.learners if r < args.repeats else ():
+                env = dict(os.environ)
+                if args.cold_jax and learner == "ppo-jax":  # an empty cache every time
+                    env["MLSH_JAX_CACHE"] = str(Path(tmp) / f"jax-cache-{r}")
+                out = Path(tmp) / f"{learner}-{r}"
+                seconds = timed([sys.executable, "-m", "mlsh_core.cli", "--task", args.task, "--total-steps",
+                                 str(steps), "--master", learner, "--sub", learner, "--eval-tasks", "0", "--seed", "0",
+                                 "--out", str(out)], env)
+                times[learner].append(seconds)
+                print(f"mlsh {learner}: {seconds:.1f} s for {steps:,} steps", flush=True)
+            if r < len(sb3_jobs):
+                sb3_times.append(timed(sb3 + [str(sb3_jobs[r])]))
+                print(f"SB3: {sb3_times[-1]:.1f} s for {sb3_jobs[r]:,} steps", flush=True)
     if args.sb3_full:
-        sb3_seconds, how = timed(sb3 + [str(steps)]), "measured"
+        sb3_seconds, how = sb3_times[0], "measured"
     else:
-        n = args.sb3_steps
-        t1, t2 = timed(sb3 + [str(n)]), timed(sb3 + [str(2 * n)])
+        n, (t1, t2) = args.sb3_steps, sb3_times
         per_step = (t2 - t1) / n
         sb3_seconds = t1 + per_step * (steps - n)
         how = f"{t1:.1f} s for {n:,} steps, {t2:.1f} s for {2 * n:,}; startup {t1 - per_step * n:.1f} s"
     print(f"SB3: {sb3_seconds:.1f} s for {steps:,} steps ({how})", flush=True)
+    rows = [(f"mlsh, {learner} at both levels", float(np.median(runs)),
+             "measured" if len(runs) == 1 else "median of " + ", ".join(f"{t:.1f}" for t in runs))
+            for learner, runs in times.items()]
 
     print(f"\n{args.task}, {steps:,} env steps, wall clock from start to exit (no evaluation):\n")
     print("| run | seconds | SB3 / this | how |")

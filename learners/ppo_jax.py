@@ -267,8 +267,12 @@ class PPOJax(Learner):
         self._shuffle = np.random.default_rng(shuffle_seed)  # minibatch permutations
 
     def _set_params(self, params: Mapping[str, Any]) -> None:
-        """Adopt new parameters (numpy or jax) and refresh the numpy mirror that small-batch acting uses."""
-        self._params = {k: jnp.asarray(params[k]) for k in self._names}
+        """Adopt new parameters (numpy or jax) and refresh the numpy mirror that small-batch acting uses.
+
+        numpy arrays (this learner's own copies: a fresh init, ``params_from_numpy``) are kept as they are:
+        the jitted update takes them as well, and converting each one here cost more than a fresh master's
+        other work (a run makes hundreds)."""
+        self._params = {k: params[k] for k in self._names}
         host = {k: np.asarray(v) for k, v in self._params.items()}
         depth = self._hp.depth
         self._np_policy, self._np_value = numpy_layers(host, "policy", depth), numpy_layers(host, "value", depth)

@@ -235,15 +235,16 @@ def make_optimizer(lr: float, eps: float, max_grad_norm: float) -> optax.Gradien
 
 
 def init_optimizer_state(optimizer: optax.GradientTransformation, params: Any) -> Any:
-    """``optimizer.init(params)`` without compiling: the structure by tracing, the zeros from numpy.
+    """``optimizer.init(params)`` without compiling: the structure by tracing, the zeros as numpy arrays.
 
     Eagerly, optax's init compiles one op per parameter shape; Adam's state starts as all zeros. The
     traced structure is kept per optimizer and parameter layout: tracing costs ~20 ms, and a run makes
-    a fresh master for every task (175 in a 1M-step Moving Bandits run).
+    a fresh master for every task (over 500 in a 1M-step Moving Bandits run). The leaves stay numpy
+    (a jitted update takes them as they are; converting each costs ~40 µs).
     """
     leaves, tree = jax.tree.flatten(params)
     shapes = _optimizer_state_shapes(optimizer, tree, tuple((np.shape(x), jnp.result_type(x)) for x in leaves))
-    return jax.tree.map(lambda s: jnp.asarray(np.zeros(s.shape, s.dtype)), shapes)
+    return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
 @functools.lru_cache(maxsize=64)

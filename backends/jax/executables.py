@@ -3,7 +3,7 @@
 jax's persistent compilation cache skips XLA's compile, but a new process still traces and lowers a
 function for every new shape before it can look the compile up: ~0.3 s for a PPO update here (and
 0.1 s to load it), and a run meets a dozen shapes. ``DiskCachedJit`` keeps the compiled executable
-itself (``jax.experimental.serialize_executable``) and loads it in ~0.05 s.
+itself (``jax.experimental.serialize_executable``) and loads it in 0.05-0.1 s.
 
 An entry's key is everything that could change the executable: the function's name, the source of
 this project's jax code (``mlsh_backends``, ``mlsh_learners`` and the function's own module), the
@@ -56,7 +56,7 @@ class DiskCachedJit:
         self.jitted = jitted
         self.name = f"{getattr(jitted, '__module__', '?')}.{getattr(jitted, '__qualname__', repr(jitted))}"
         self._executables: dict[tuple, Any] = {}
-        functools.update_wrapper(self, jitted)
+        self.__wrapped__, self.__doc__ = jitted, jitted.__doc__
 
     def __call__(self, *args: Any, **static: Any) -> Any:
         folder = cache_folder()
@@ -84,12 +84,16 @@ class DiskCachedJit:
         return out
 
     def _compile(self, args: tuple, static: dict[str, Any]) -> Any:
-        lowered = self.jitted.trace(*args, **static).lower()
+        lowered = self.jitted.lower(*args, **static)
         # A fresh compile, not one loaded from jax's cache: an executable that jax loaded from its cache
-        # serializes without its kernels here (it then fails to run once loaded). jax decides once per
-        # process whether its cache is on, so that decision is reset around the compile.
-        from jax.experimental.compilation_cache import compilation_cache
-        was = jax.config.jax_enable_compilation_cache
+        # serializes without its kernels here (it then fails to run once loaded, and ``_store`` keeps
+        # it out of the folder). jax decides once per process whether its cache is on, so that decision
+        # is reset around the compile.
+        try:
+            from jax.experimental.compilation_cache import compilation_cache
+            was = jax.config.jax_enable_compilation_cache
+        except (ImportError, AttributeError):  # a jax without these: compile as jax would
+            return lowered.compile()
         jax.config.update("jax_enable_compilation_cache", False)
         compilation_cache.reset_cache()
         try:

@@ -153,7 +153,8 @@ def collect_rollout(env: gym.vector.VectorEnv, master: Learner, subs: Sequence[L
 def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, steps: int,
                      macro_duration: int) -> list[Rollout]:
     """Run several groups in lockstep: each group's env and master apart, each sub-policy once per step
-    over the rows of all groups where it is active (split only by ``train_subs``).
+    over the rows of all groups where it is active (split by ``train_subs``, unless its ``act`` ignores the
+    flag: ``LearnerSpec.act_reads_training``).
 
     Batching the shared sub-policies across groups is what keeps the rollout near the env's own
     speed: an ``act`` call costs tens of µs whatever its batch, so G groups would pay G times more.

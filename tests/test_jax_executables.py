@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 jax = pytest.importorskip("jax")
+pytestmark = [pytest.mark.jax]
 
 import gymnasium as gym  # noqa: E402
 

@@ -124,7 +124,8 @@ def test_a_sub_policy_whose_act_ignores_training_acts_once_per_step_for_all_grou
     assert flags == [(4, True)] * 6  # one call over both groups' rows, training since one group trains
 
 
-@pytest.mark.parametrize("learner", ["ppo-torch", "ppo-jax"])
+@pytest.mark.parametrize("learner", [pytest.param("ppo-torch", marks=pytest.mark.torch),
+                                     pytest.param("ppo-jax", marks=pytest.mark.jax)])
 def test_ppo_acts_the_same_whether_or_not_training_groups_share_its_call(monkeypatch, learner):
     import dataclasses
 
@@ -132,6 +133,7 @@ def test_ppo_acts_the_same_whether_or_not_training_groups_share_its_call(monkeyp
     from mlsh_core.learner import LearnerContext
     from mlsh_core.rollout import RolloutJob, collect_rollouts
 
+    pytest.importorskip("torch" if learner == "ppo-torch" else "jax")
     cls = registry.load_learner(learner)
     assert not cls.spec.act_reads_training
     space = gym.spaces.Box(-np.inf, np.inf, (2,), np.float32)

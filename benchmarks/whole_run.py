@@ -24,13 +24,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -102,13 +101,14 @@ def main(argv: list[str] | None = None) -> None:
     else:
         n, (t1, t2) = args.sb3_steps, sb3_times
         per_step = (t2 - t1) / n
-        sb3_seconds = t1 + per_step * (steps - n)
-        how = f"{t1:.1f} s for {n:,} steps, {t2:.1f} s for {2 * n:,}; startup {t1 - per_step * n:.1f} s"
-        if t1 - per_step * n < 0 or per_step <= 0:
+        startup = t1 - per_step * n
+        sb3_seconds = startup + per_step * steps
+        how = f"{t1:.1f} s for {n:,} steps, {t2:.1f} s for {2 * n:,}; startup {startup:.1f} s"
+        if startup < 0 or per_step <= 0:
             print("warning: SB3's two runs disagree (the line through them has a negative startup or slope): the "
                   "machine's speed changed between them; --sb3-full times the whole run instead", flush=True)
     print(f"SB3: {sb3_seconds:.1f} s for {steps:,} steps ({how})", flush=True)
-    rows = [(f"mlsh, {learner} at both levels", float(np.median(runs)),
+    rows = [(f"mlsh, {learner} at both levels", statistics.median(runs),
              "measured" if len(runs) == 1 else "median of " + ", ".join(f"{t:.1f}" for t in runs))
             for learner, runs in times.items()]
 

@@ -115,7 +115,11 @@ def test_a_sub_policy_whose_act_ignores_training_acts_once_per_step_for_all_grou
     sub = make_learner(action=0)
     flags = []
     act = sub.act
-    sub.act = lambda obs, ids, training: (flags.append((len(ids), training)), act(obs, ids, training))[1]
+
+    def recording_act(obs, ids, training):
+        flags.append((len(ids), training))
+        return act(obs, ids, training)
+    sub.act = recording_act
     collect_rollouts([job(1, 0, [0, 1], True), job(2, 1, [2, 3], False)], [sub], steps=6, macro_duration=3)
     assert flags == [(2, False), (2, True)] * 6  # the default: one call per flag
     monkeypatch.setattr(ScriptedLearner, "spec", dataclasses.replace(ScriptedLearner.spec, act_reads_training=False))

@@ -121,9 +121,7 @@ def _load(path: Path) -> Any | None:
         with open(path, "rb") as f:
             blob, in_tree, out_tree = pickle.load(f)
         return deserialize_and_load(blob, in_tree, out_tree)
-    except FileNotFoundError:
-        return None
-    except Exception:  # noqa: BLE001  (a truncated, stale or foreign entry: compile again)
+    except Exception:  # noqa: BLE001  (none yet, or a truncated, stale or foreign entry: compile again)
         return None
 
 

@@ -22,6 +22,7 @@ to one core for stable numbers::
     python benchmarks/speed.py --quick                 # smoke check, well under a minute
     taskset -c 0 python benchmarks/speed.py --tasks ant_twowalk --rollout-only   # 3D: rollout vs raw MuJoCo
     taskset -c 1 python benchmarks/speed.py --warm     # each loop timed again once compiled (ppo-jax)
+    taskset -c 1 python benchmarks/speed.py --rollout-only --acting-bound   # rollout/raw with acting free
 """
 from __future__ import annotations
 
@@ -105,11 +106,33 @@ def raw_rate(tasks, seconds: float) -> Rate:
             env.close()
 
 
-def rollout_rate(tasks, seconds: float) -> Rate:
+def free_acting(cls: type) -> type:
+    """``cls`` with an ``act`` that costs nothing: a master spreads its rows over the K sub-policies by env id
+    (so the rollout makes as many act calls as with real masters), a sub-policy plays a fixed valid action.
+    A rollout with these learners times the env and the rollout's own bookkeeping: the bound of rollout/raw
+    with any acting, however fast."""
+
+    class FreeActing(cls):
+        def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict]:
+            space = self.action_space
+            if self.context.role == "master":
+                return env_ids % space.n, {}
+            if isinstance(space, gym.spaces.Box):
+                return np.zeros((len(obs),) + space.shape, space.dtype), {}
+            return np.full(len(obs), space.start, space.dtype), {}
+
+    return FreeActing
+
+
+def rollout_rate(tasks, seconds: float, free: bool = False) -> Rate:
+    """The hierarchical rollout's rate with ppo-torch masters and sub-policies (``free``: with acting that
+    costs nothing, see ``free_acting``)."""
     d = tasks.defaults
     E, T, K, N = d.envs_per_group, -(-d.rollout_steps // d.envs_per_group), d.num_subs, d.macro_duration
     envs = [tasks.make_vec(E) for _ in range(GROUPS)]
     cls = registry.load_learner(LEARNER)
+    if free:
+        cls = free_acting(cls)
     # the trainer's contexts (--switch-mode truncate: the core reads no acting values)
     ctx = LearnerContext(role="master", index=0, num_envs=E, macro_duration=N, warmup=d.warmup, joint=d.joint,
                          rollout_steps=d.rollout_steps, act_values=False)
@@ -285,6 +308,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-sb3", action="store_true", help="skip the Stable-Baselines3 baseline")
     parser.add_argument("--rollout-only", action="store_true",
                         help="only raw env and hierarchical rollout (e.g. --tasks ant_twowalk: the 3D tasks' check)")
+    parser.add_argument("--acting-bound", action="store_true",
+                        help="also time the rollout with acting that costs nothing (a fixed action): the most "
+                             "rollout/raw that any acting could reach, and what acting costs per step now")
     parser.add_argument("--warm", action="store_true",
                         help="time each training loop a second time, over the first pass's iterations: the rate "
                              "once every shape is compiled (ppo-jax's steady state; the first pass's is printed too)")
@@ -310,6 +336,13 @@ def main(argv: list[str] | None = None) -> None:
         target = 0.8 if name.startswith(("ant_", "humanoid_")) else 0.5  # the physics dominates a 3D step
         print(f"  hierarchical rollout (no updates)     {fmt_rate(roll)}   "
               f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= {target})", flush=True)
+        if args.acting_bound:
+            free = rollout_rate(tasks, seconds, free=True)
+            rows_per_step = RunConfig.groups * d.envs_per_group
+            acting_ms = 1e3 * rows_per_step * (1 / roll.per_second - 1 / free.per_second)
+            print(f"  rollout, acting free (the bound)      {fmt_rate(free)}   "
+                  f"rollout/raw {free.per_second / raw.per_second:.2f}; acting {acting_ms:.3f} ms per step of the "
+                  f"{rows_per_step} envs, the env {1e3 * rows_per_step / raw.per_second:.3f} ms", flush=True)
         if args.rollout_only:
             continue
         loops = {}

@@ -107,9 +107,10 @@ class RowStreams:
         self.rows = 0
         self.who = who
 
-    def set(self, segments: list[tuple[np.random.Generator, int]]) -> None:
+    def set(self, segments: list[tuple[np.random.Generator, int]], rows: int | None = None) -> None:
+        """The next call's segments; ``rows``, their total, if the caller has it."""
         self.segments = segments
-        self.rows = sum(n for _, n in segments)
+        self.rows = sum(n for _, n in segments) if rows is None else rows
 
     def _draw(self, method: str, size: int | tuple[int, ...] | None, **kwargs) -> np.ndarray:
         shape = (size,) if isinstance(size, (int, np.integer)) else tuple(size or ())
@@ -168,19 +169,21 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
     calls: list[tuple[int, bool, np.ndarray, list | None]] = []  # change only when a master acts
     try:
         for t in range(steps):
-            need = b.macro_pos == 0
-            if need.any():
+            if t >= b.next_due:  # some env's macro step starts now (most steps, none does)
+                need = b.due <= t
                 _master_choices(b, need, t)
+                b.start_buf[t] = need
+                b.due[need] = t + N
+                b.next_due = int(b.due.min())
                 calls = _act_calls(b, subs, streams)
             for k, flag, rows, segments in calls:
                 if segments is not None:
-                    streams.rows[k].set(segments)
+                    streams.rows[k].set(segments, rows.size)
                 a, extras = subs[k].act(b.obs[rows], b.env_ids[rows], flag)
                 b.actions[rows] = np.asarray(a).reshape(b.act_rows_shape)
                 _assign(b.sub_extras, extras, t, rows, (b.T, b.E))
-            b.obs_buf[t], b.act_buf[t], b.choice_buf[t], b.start_buf[t] = b.obs, b.actions, b.choice, need
+            b.obs_buf[t], b.act_buf[t], b.choice_buf[t] = b.obs, b.actions, b.choice
             _step_envs(b, t)
-            b.macro_pos[b.macro_pos >= N] = 0
             if b.boot is not None:
                 cut = (b.truncated & ~b.terminated if t < steps - 1 else ~b.terminated) & b.boot_rows
                 _bootstrap(b.boot, subs, b.choice, b.next_obs_buf[t], b.env_ids, cut, t, streams)
@@ -284,15 +287,18 @@ class _Batch:
         self.master_extras: dict[str, np.ndarray] = {}
         self.boot = np.full((T, E), np.nan, dtype=np.float32) if self.boot_rows.any() else None
 
-        self.macro_pos = np.zeros(E, dtype=np.int64)
+        # each env's macro clock: the step at which its next macro step starts (every N steps, and at the
+        # step after an episode ends), and the earliest of them
+        self.due = np.zeros(E, dtype=np.int64)
+        self.next_due = 0
         self.choice = np.zeros(E, dtype=np.int64)
         self.ep_return = np.zeros(E, dtype=np.float64)
-        self.ep_len = np.zeros(E, dtype=np.int64)
+        self.ep_start = np.zeros(E, dtype=np.int64)  # the step at which each env's episode began
         self.episodes: list[tuple[int, float, int]] = []  # (row, return, length)
         self.actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
         self.act_rows_shape = (-1,) + act_space.shape
-        self.reward = np.zeros(E, dtype=np.float32)
-        self.terminated, self.truncated = np.zeros(E, dtype=bool), np.zeros(E, dtype=bool)
+        # the step's rewards and flags: views of the records' row t, set by _step_envs (written once, in place)
+        self.reward = self.terminated = self.truncated = np.zeros(0)
 
 
 def _master_choices(b: _Batch, need: np.ndarray, t: int) -> None:
@@ -312,6 +318,7 @@ def _step_envs(b: _Batch, t: int) -> None:
     """Step every group's env and record step t; where an episode ended, its successor is the final
     observation (the env has already reset), its return is recorded and its macro clock restarts."""
     final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
+    b.reward, b.terminated, b.truncated = b.rew_buf[t], b.term_buf[t], b.trunc_buf[t]
     for i in b.remote:  # envs in worker processes start stepping now
         b.jobs[i].env.step_async(b.actions[b.slices[i]])
     for i in b.step_order:  # this process's own envs step while the workers step theirs
@@ -321,21 +328,19 @@ def _step_envs(b: _Batch, t: int) -> None:
         else:
             o, r, te, tr, info = job.env.step(b.actions[sl])
         b.obs[sl], b.reward[sl], b.terminated[sl], b.truncated[sl] = o, r, te, tr
-        d = te | tr
-        if d.any():
+        # an episode that ended brings its final observation in info (autoreset SAME_STEP): no info, no end
+        if info and (d := te | tr).any():
             final_obs.append((sl, d, np.stack(info["final_obs"][d])))
-    b.next_obs_buf[t], b.rew_buf[t], b.term_buf[t], b.trunc_buf[t] = b.obs, b.reward, b.terminated, b.truncated
+    b.next_obs_buf[t] = b.obs
     b.ep_return += b.reward
-    b.ep_len += 1
-    b.macro_pos += 1
     if final_obs:
         done = b.terminated | b.truncated
         for sl, d, final in final_obs:
             b.next_obs_buf[t, sl][d] = final
         for e in np.flatnonzero(done):
-            b.episodes.append((int(e), float(b.ep_return[e]), int(b.ep_len[e])))
-        b.ep_return[done], b.ep_len[done] = 0.0, 0
-        b.macro_pos[done] = 0
+            b.episodes.append((int(e), float(b.ep_return[e]), t + 1 - int(b.ep_start[e])))
+        b.ep_return[done], b.ep_start[done] = 0.0, t + 1
+        b.due[done] = b.next_due = t + 1
 
 
 def _group_rollout(b: _Batch, job: RolloutJob, sl: slice) -> Rollout:

@@ -317,7 +317,7 @@ def _master_choices(b: _Batch, need: np.ndarray, t: int) -> None:
 def _step_envs(b: _Batch, t: int) -> None:
     """Step every group's env and record step t; where an episode ended, its successor is the final
     observation (the env has already reset), its return is recorded and its macro clock restarts."""
-    final_obs: list[tuple[slice, np.ndarray, np.ndarray]] = []
+    infos: list[tuple[slice, dict]] = []
     b.reward, b.terminated, b.truncated = b.rew_buf[t], b.term_buf[t], b.trunc_buf[t]
     for i in b.remote:  # envs in worker processes start stepping now
         b.jobs[i].env.step_async(b.actions[b.slices[i]])
@@ -328,15 +328,14 @@ def _step_envs(b: _Batch, t: int) -> None:
         else:
             o, r, te, tr, info = job.env.step(b.actions[sl])
         b.obs[sl], b.reward[sl], b.terminated[sl], b.truncated[sl] = o, r, te, tr
-        # an episode that ended brings its final observation in info (autoreset SAME_STEP): no info, no end
-        if info and (d := te | tr).any():
-            final_obs.append((sl, d, np.stack(info["final_obs"][d])))
+        infos.append((sl, info))
     b.next_obs_buf[t] = b.obs
     b.ep_return += b.reward
-    if final_obs:
-        done = b.terminated | b.truncated
-        for sl, d, final in final_obs:
-            b.next_obs_buf[t, sl][d] = final
+    done = b.terminated | b.truncated
+    if done.any():  # one check for all groups; most steps end no episode
+        for sl, info in infos:
+            if (d := done[sl]).any():
+                b.next_obs_buf[t, sl][d] = np.stack(info["final_obs"][d])
         for e in np.flatnonzero(done):
             b.episodes.append((int(e), float(b.ep_return[e]), t + 1 - int(b.ep_start[e])))
         b.ep_return[done], b.ep_start[done] = 0.0, t + 1

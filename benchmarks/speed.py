@@ -110,7 +110,8 @@ def free_acting(cls: type) -> type:
     """``cls`` with an ``act`` that costs nothing: a master spreads its rows over the K sub-policies by env id
     (so the rollout makes as many act calls as with real masters), a sub-policy plays a fixed valid action.
     A rollout with these learners times the env and the rollout's own bookkeeping: the bound of rollout/raw
-    with any acting, however fast."""
+    with any acting, however fast. (In a physics task a fixed action can step faster than the raw rate's
+    random ones: on Ant Twowalk this ratio came out above 1.)"""
 
     class FreeActing(cls):
         def act(self, obs: np.ndarray, env_ids: np.ndarray, training: bool) -> tuple[np.ndarray, dict]:

@@ -339,7 +339,7 @@ def main(argv: list[str] | None = None) -> None:
               f"rollout/raw {roll.per_second / raw.per_second:.2f} (target >= {target})", flush=True)
         if args.acting_bound:
             free = rollout_rate(tasks, seconds, free=True)
-            rows_per_step = RunConfig.groups * d.envs_per_group
+            rows_per_step = GROUPS * d.envs_per_group
             acting_ms = 1e3 * rows_per_step * (1 / roll.per_second - 1 / free.per_second)
             print(f"  rollout, acting free (the bound)      {fmt_rate(free)}   "
                   f"rollout/raw {free.per_second / raw.per_second:.2f}; acting {acting_ms:.3f} ms per step of the "

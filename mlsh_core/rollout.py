@@ -185,7 +185,8 @@ def collect_rollouts(jobs: Sequence[RolloutJob], subs: Sequence[Learner], *, ste
             b.obs_buf[t], b.act_buf[t], b.choice_buf[t] = b.obs, b.actions, b.choice
             _step_envs(b, t)
             if b.boot is not None:
-                cut = (b.truncated & ~b.terminated if t < steps - 1 else ~b.terminated) & b.boot_rows
+                term, trunc = b.term_buf[t], b.trunc_buf[t]
+                cut = (trunc & ~term if t < steps - 1 else ~term) & b.boot_rows
                 _bootstrap(b.boot, subs, b.choice, b.next_obs_buf[t], b.env_ids, cut, t, streams)
     finally:
         streams.restore()
@@ -297,8 +298,6 @@ class _Batch:
         self.episodes: list[tuple[int, float, int]] = []  # (row, return, length)
         self.actions = np.zeros((E,) + act_space.shape, dtype=act_space.dtype)
         self.act_rows_shape = (-1,) + act_space.shape
-        # the step's rewards and flags: views of the records' row t, set by _step_envs (written once, in place)
-        self.reward = self.terminated = self.truncated = np.zeros(0)
 
 
 def _master_choices(b: _Batch, need: np.ndarray, t: int) -> None:
@@ -318,7 +317,7 @@ def _step_envs(b: _Batch, t: int) -> None:
     """Step every group's env and record step t; where an episode ended, its successor is the final
     observation (the env has already reset), its return is recorded and its macro clock restarts."""
     infos: list[tuple[slice, dict]] = []
-    b.reward, b.terminated, b.truncated = b.rew_buf[t], b.term_buf[t], b.trunc_buf[t]
+    reward, terminated, truncated = b.rew_buf[t], b.term_buf[t], b.trunc_buf[t]  # written in place, once
     for i in b.remote:  # envs in worker processes start stepping now
         b.jobs[i].env.step_async(b.actions[b.slices[i]])
     for i in b.step_order:  # this process's own envs step while the workers step theirs
@@ -327,11 +326,11 @@ def _step_envs(b: _Batch, t: int) -> None:
             o, r, te, tr, info = job.env.step_wait()
         else:
             o, r, te, tr, info = job.env.step(b.actions[sl])
-        b.obs[sl], b.reward[sl], b.terminated[sl], b.truncated[sl] = o, r, te, tr
+        b.obs[sl], reward[sl], terminated[sl], truncated[sl] = o, r, te, tr
         infos.append((sl, info))
     b.next_obs_buf[t] = b.obs
-    b.ep_return += b.reward
-    done = b.terminated | b.truncated
+    b.ep_return += reward
+    done = terminated | truncated
     if done.any():  # one check for all groups; most steps end no episode
         for sl, info in infos:
             if (d := done[sl]).any():
